@@ -1,0 +1,104 @@
+"""A lean SingleAgentEnvRunner for multi-task sampling: sub-env i pinned to task i % n.
+
+RLlib's SingleAgentEnvRunner runs its env-to-module and module-to-env connector pipelines
+on every vector step, about 4 ms a step for 3 MiniGrid tasks on this machine; the env
+steps themselves take 0.3 ms. This runner keeps RLlib's episodes, callbacks (episode
+created / start / end; not on_episode_step), metrics, weight syncing and checkpointing,
+and replaces the per-step connectors with the few tensor ops they amount to for these
+modules: batch the Dict observations, forward_exploration, sample from the action
+distribution. Episodes are returned exactly as SingleAgentEnvRunner returns them.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+from ray.rllib.core.columns import Columns
+from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
+from ray.rllib.utils.annotations import override
+from ray.rllib.utils.metrics import WEIGHTS_SEQ_NO
+
+from rllib_moore.envs.multitask import OBS, TASK_ID
+
+
+class MultiTaskEnvRunner(SingleAgentEnvRunner):
+    """Samples `num_timesteps` from the pinned sub-envs with one batched forward per step."""
+
+    @override(SingleAgentEnvRunner)
+    def _sample(self, *, num_timesteps=None, num_episodes=None, explore: bool, random_actions=False, force_reset=False):
+        if num_timesteps is None or random_actions or not explore or self.module is None:
+            return super()._sample(
+                num_timesteps=num_timesteps, num_episodes=num_episodes, explore=explore,
+                random_actions=random_actions, force_reset=force_reset,
+            )
+        envs = self.env.unwrapped.envs  # the pinned sub-envs of our SyncVectorEnv
+        if force_reset or self._needs_initial_reset or getattr(self, "_obs", None) is None:
+            self._reset_sub_envs(envs)
+        episodes = self._ongoing_episodes
+        done_episodes = []
+        ts = 0
+        while ts < num_timesteps:
+            actions, extra = self._explore_actions(self._obs)
+            for i, env in enumerate(envs):
+                obs, reward, terminated, truncated, info = env.step(actions[i])
+                episodes[i].add_env_step(
+                    observation=obs, action=actions[i], reward=reward, infos=info,
+                    terminated=terminated, truncated=truncated,
+                    extra_model_outputs={k: v[i] for k, v in extra.items()},
+                )
+                if terminated or truncated:
+                    self._make_on_episode_callback("on_episode_end", i, episodes)
+                    done_episodes.append(episodes[i].to_numpy())
+                    self._new_episode(i, episodes)
+                    obs, info = env.reset()
+                    episodes[i].add_env_reset(observation=obs, infos=info)
+                    self._make_on_episode_callback("on_episode_start", i, episodes)
+                self._obs[i] = obs
+            ts += len(envs)
+
+        # Return the ongoing chunks and continue them in the next call (as RLlib does).
+        self._done_episodes_for_metrics.extend(done_episodes)
+        ongoing = []
+        continuations = []
+        for eps in episodes:
+            continuations.append(eps.cut(len_lookback_buffer=self.config.episode_lookback_horizon))
+            if eps.t > 0:
+                self._ongoing_episodes_for_metrics[eps.id_].append(eps)
+                ongoing.append(eps.to_numpy())
+        self._ongoing_episodes = continuations
+        self._increase_sampled_metrics(ts, len(done_episodes))
+        return done_episodes + ongoing
+
+    def _reset_sub_envs(self, envs) -> None:
+        """Resets every sub-env (seeded on the first reset) and starts its episode."""
+        self._ongoing_episodes_for_metrics.clear()
+        seed = self._seed if self._needs_initial_reset else None
+        self._needs_initial_reset = False
+        self._obs = [None] * len(envs)
+        for i, env in enumerate(envs):
+            self._new_episode(i, self._ongoing_episodes)
+            obs, info = env.reset(seed=None if seed is None else seed + i)
+            self._ongoing_episodes[i].add_env_reset(observation=obs, infos=info)
+            self._obs[i] = obs
+            self._make_on_episode_callback("on_episode_start", i, self._ongoing_episodes)
+
+    @torch.no_grad()
+    def _explore_actions(self, obs: list[dict]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Sampled actions and the model outputs the PPO loss needs, one row per sub-env."""
+        batch = {
+            Columns.OBS: {
+                OBS: torch.from_numpy(np.stack([o[OBS] for o in obs])).to(self._device),
+                TASK_ID: torch.tensor([o[TASK_ID] for o in obs], device=self._device),
+            }
+        }
+        dist_inputs = self.module._forward_exploration(batch)[Columns.ACTION_DIST_INPUTS]  # no train/eval toggling
+        dist = self.module.get_exploration_action_dist_cls().from_logits(dist_inputs)
+        actions = dist.sample()
+        extra = {
+            Columns.ACTION_DIST_INPUTS: dist_inputs.cpu().numpy(),
+            Columns.ACTION_LOGP: dist.logp(actions).cpu().numpy(),
+            WEIGHTS_SEQ_NO: np.full(len(obs), self._weights_seq_no),
+        }
+        return actions.cpu().numpy(), extra

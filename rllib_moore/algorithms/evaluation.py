@@ -1,0 +1,147 @@
+"""The paper's evaluation: N episodes per task, stochastic policy, undiscounted return.
+
+All n_tasks x N episodes run at once in one batch of envs, each env exactly one episode,
+so no task gets more episodes because its episodes are shorter. Results (in the
+Algorithm's results under "evaluation"):
+    env_runners/episode_return_mean                  mean over tasks of the per-task means
+    env_runners/success_rate_mean                    mean over tasks (envs reporting "success")
+    env_runners/per_task/<task>/episode_return_mean  per task
+    env_runners/per_task/<task>/success_rate         per task (success at any step)
+    env_runners/num_episodes, env_runners/num_env_steps_sampled
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from ray.rllib.core.columns import Columns
+from ray.rllib.core.distribution.torch.torch_distribution import TorchCategorical
+from ray.rllib.utils.metrics import ENV_RUNNER_RESULTS, EVALUATION_RESULTS
+from ray.rllib.utils.metrics.metrics_logger import MetricsLogger
+
+from rllib_moore.envs.multitask import OBS, TASK_ID, TaskSet, get_task_set
+from rllib_moore.algorithms.callbacks import PER_TASK
+
+
+class PerTaskEvaluator:
+    """Runs one episode in each of its env slots with a module's stochastic policy.
+
+    Slot s runs task s // episodes_per_task; its env is seeded once, with seed + s, and
+    continues its own random stream from round to round.
+    """
+
+    def __init__(self, task_set: TaskSet, episodes_per_task: int, slots: list[int], seed: int | None):
+        base = 10_000_019 + (seed or 0)
+        self.tasks = np.array([s // episodes_per_task for s in slots])
+        self.envs = [task_set.make(int(t)) for t in self.tasks]
+        self._first_seeds = [base + s for s in slots]
+        self._generator = torch.Generator().manual_seed(base + (slots[0] if slots else 0))
+
+    def run(self, module) -> dict:
+        """One evaluation round: {"task": [n], "return": [n], "success": [n], "steps": int, ...}."""
+        n = len(self.envs)
+        seeds, self._first_seeds = self._first_seeds, [None] * n  # seed once, then continue
+        obs = [env.reset(seed=s)[0] for env, s in zip(self.envs, seeds)]
+        returns = np.zeros(n)
+        success = np.zeros(n, dtype=bool)
+        reports_success = False
+        active = np.ones(n, dtype=bool)
+        steps = 0
+        device = next(module.parameters()).device
+        while active.any():
+            idx = np.flatnonzero(active)
+            actions = self._actions(module, [obs[i] for i in idx], device)
+            for i, action in zip(idx, actions):
+                obs[i], reward, terminated, truncated, info = self.envs[i].step(action)
+                returns[i] += reward
+                if "success" in info:
+                    reports_success = True
+                    success[i] |= bool(info["success"])
+                active[i] = not (terminated or truncated)
+            steps += len(idx)
+        return {"task": self.tasks, "return": returns, "success": success, "steps": steps,
+                "reports_success": reports_success}
+
+    @torch.no_grad()
+    def _actions(self, module, obs: list[dict], device) -> np.ndarray:
+        batch = {
+            Columns.OBS: {
+                OBS: torch.as_tensor(np.stack([o[OBS] for o in obs]), device=device),
+                TASK_ID: torch.as_tensor([o[TASK_ID] for o in obs], device=device),
+            }
+        }
+        logits = module._forward_exploration(batch)[Columns.ACTION_DIST_INPUTS]
+        dist_cls = module.get_exploration_action_dist_cls()
+        if issubclass(dist_cls, TorchCategorical):
+            probs = torch.softmax(logits, dim=-1).cpu()
+            return torch.multinomial(probs, 1, generator=self._generator).squeeze(1).numpy()
+        return dist_cls.from_logits(logits).sample().cpu().numpy()
+
+
+def summarise(parts: list[dict], task_names: list[str]) -> dict:
+    """Per-task means of the episodes of all evaluators, and their mean over tasks."""
+    task = np.concatenate([p["task"] for p in parts])
+    returns = np.concatenate([p["return"] for p in parts])
+    success = np.concatenate([p["success"] for p in parts])
+    reports_success = any(p["reports_success"] for p in parts)
+    per_task = {}
+    for t, name in enumerate(task_names):
+        per_task[name] = {"episode_return_mean": float(returns[task == t].mean())}
+        if reports_success:
+            per_task[name]["success_rate"] = float(success[task == t].mean())
+    results = {
+        "episode_return_mean": float(np.mean([r["episode_return_mean"] for r in per_task.values()])),
+        "num_episodes": int(len(returns)),
+        "num_env_steps_sampled": int(sum(p["steps"] for p in parts)),
+        PER_TASK: per_task,
+    }
+    if reports_success:
+        results["success_rate_mean"] = float(np.mean([r["success_rate"] for r in per_task.values()]))
+    return results
+
+
+def _run_on_env_runner(env_runner, num_runners: int) -> dict:
+    """Evaluates env_runner's module on its share of the episode slots."""
+    evaluator = getattr(env_runner, "_per_task_evaluator", None)
+    if evaluator is None:
+        cfg = env_runner.config
+        task_set = get_task_set(cfg.env, cfg.env_config.get("tasks"))
+        n_slots = task_set.num_tasks * cfg.eval_episodes_per_task
+        index = max(0, env_runner.worker_index - 1) if num_runners > 1 else 0
+        slots = list(range(index, n_slots, num_runners))
+        evaluator = PerTaskEvaluator(task_set, cfg.eval_episodes_per_task, slots, cfg.seed)
+        env_runner._per_task_evaluator = evaluator
+    return evaluator.run(env_runner.module)
+
+
+def evaluate_per_task(algorithm, eval_env_runner_group=None):
+    """RLlib custom_evaluation_function: the paper's evaluation on the eval env runners.
+
+    With remote eval env runners (the default of the tuned examples, run in parallel to
+    training) the episodes are split among them; otherwise they run in the driver.
+    """
+    group = eval_env_runner_group
+    num_remote = group.num_remote_env_runners() if group is not None else 0
+    if num_remote:
+        parts = group.foreach_env_runner(
+            lambda runner: _run_on_env_runner(runner, num_remote), local_env_runner=False
+        )
+    else:
+        runner = getattr(algorithm, "eval_env_runner", None) or algorithm.env_runner
+        parts = [_run_on_env_runner(runner, 1)]
+    cfg = algorithm.config
+    results = summarise(parts, get_task_set(cfg.env, cfg.env_config.get("tasks")).task_names)
+    logger = MetricsLogger()
+    log_nested(logger, (), results)
+    algorithm.metrics.aggregate([logger.reduce()], key=(EVALUATION_RESULTS, ENV_RUNNER_RESULTS))
+    steps = results["num_env_steps_sampled"]
+    return results, steps, steps
+
+
+def log_nested(metrics, prefix: tuple, values: dict) -> None:
+    """Logs a nested dict of floats into a MetricsLogger under `prefix` (window 1)."""
+    for key, value in values.items():
+        if isinstance(value, dict):
+            log_nested(metrics, prefix + (key,), value)
+        else:
+            metrics.log_value(prefix + (key,), value, window=1)

@@ -1,0 +1,156 @@
+"""Multi-task envs: every observation carries its task id; sub-env i is pinned to a task.
+
+Observation convention, shared by MiniGrid and MetaWorld:
+    {"obs": <the task's own observation>, "task_id": int in [0, n_tasks)}
+"""
+
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass
+from typing import Callable
+
+import gymnasium as gym
+import numpy as np
+
+from rllib_moore.envs.task_sets import MINIGRID_TASK_SETS, short_task_name
+
+OBS = "obs"
+TASK_ID = "task_id"
+
+
+class TaskIdObservation(gym.Wrapper):
+    """Wraps one task's env: observations become {"obs": ..., "task_id": task_id}."""
+
+    def __init__(self, env: gym.Env, task_id: int, num_tasks: int, task_name: str):
+        super().__init__(env)
+        self.task_id = task_id
+        self.task_name = task_name
+        self.observation_space = gym.spaces.Dict(
+            {OBS: env.observation_space, TASK_ID: gym.spaces.Discrete(num_tasks)}
+        )
+
+    def _wrap(self, obs, info: dict):
+        info["task_id"] = self.task_id
+        return {OBS: obs, TASK_ID: self.task_id}, info
+
+    def reset(self, *, seed=None, options=None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        return self._wrap(obs, info)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        obs, info = self._wrap(obs, info)
+        return obs, reward, terminated, truncated, info
+
+
+@dataclass(frozen=True)
+class TaskSet:
+    """A named list of tasks and the function that builds one of them."""
+
+    name: str
+    task_ids: tuple[str, ...]
+    make_task: Callable[[str], gym.Env]
+
+    @property
+    def num_tasks(self) -> int:
+        return len(self.task_ids)
+
+    @property
+    def task_names(self) -> list[str]:
+        return [short_task_name(t) for t in self.task_ids]
+
+    def make(self, task_index: int) -> TaskIdObservation:
+        """The env of task `task_index`, its observations tagged with the task id."""
+        if not 0 <= task_index < self.num_tasks:
+            raise ValueError(
+                f"task id {task_index} is outside task set {self.name} (0..{self.num_tasks - 1}); "
+                f"use a task id below {self.num_tasks}"
+            )
+        env = self.make_task(self.task_ids[task_index])
+        return TaskIdObservation(env, task_index, self.num_tasks, self.task_names[task_index])
+
+
+def _minigrid_task_set(name: str, task_ids: list[str]) -> TaskSet:
+    from rllib_moore.envs.minigrid import make_minigrid_task
+
+    return TaskSet(name, tuple(task_ids), make_minigrid_task)
+
+
+# Registered task sets: env name -> builder. MetaWorld adds its own (issue 3).
+TASK_SET_BUILDERS: dict[str, Callable[[], TaskSet]] = {
+    f"minigrid/{name}": (lambda name=name, ids=ids: _minigrid_task_set(f"minigrid/{name}", ids))
+    for name, ids in MINIGRID_TASK_SETS.items()
+}
+
+
+def get_task_set(env: str | dict, tasks: list[str] | None = None) -> TaskSet:
+    """The TaskSet of a registered name, or of a user-given list of gymnasium ids (`tasks`)."""
+    if tasks:
+        return _custom_task_set(env, list(tasks))
+    if env not in TASK_SET_BUILDERS:
+        raise ValueError(unknown_name_message("env", env, list(TASK_SET_BUILDERS)))
+    return TASK_SET_BUILDERS[env]()
+
+
+def _custom_task_set(name: str, tasks: list[str]) -> TaskSet:
+    """A task set of any gymnasium ids; MiniGrid ids get the paper's observation."""
+    import minigrid  # noqa: F401
+
+    known = set(gym.registry)
+    for task in tasks:
+        if task not in known:
+            raise ValueError(unknown_name_message("task", task, sorted(known)))
+    if all(t.startswith("MiniGrid-") for t in tasks):
+        return _minigrid_task_set(name, tasks)
+    return TaskSet(name, tuple(tasks), lambda t: gym.make(t, disable_env_checker=True))
+
+
+def unknown_name_message(kind: str, value, valid: list[str]) -> str:
+    """'unknown env 'x'; did you mean 'y'? valid: ...' (one line)."""
+    close = difflib.get_close_matches(str(value), [str(v) for v in valid], n=1, cutoff=0.4)
+    hint = f"; did you mean '{close[0]}'?" if close else ""
+    shown = ", ".join(map(str, valid[:12])) + (", ..." if len(valid) > 12 else "")
+    return f"unknown {kind} '{value}'{hint} (valid: {shown})"
+
+
+def pinned_tasks(num_envs: int, num_tasks: int) -> list[int]:
+    """Task of each sub-env of one env runner: sub-env i runs task i % num_tasks.
+
+    num_envs must be a multiple of num_tasks so that every task gets the same share of
+    samples on every env runner, and so with any number of env runners.
+    """
+    if num_envs % num_tasks:
+        raise ValueError(
+            f"num_envs_per_env_runner={num_envs} cannot give {num_tasks} tasks equal samples; "
+            f"use a multiple of {num_tasks}"
+        )
+    return [i % num_tasks for i in range(num_envs)]
+
+
+def make_multitask_env(config: dict, task_set_name: str) -> gym.Env:
+    """The RLlib env creator: a vector env whose sub-env i is pinned to task i mod n.
+
+    RLlib calls it with `num_envs` in the config (gym_env_vectorize_mode=
+    "vector_entry_point"); without `num_envs` it builds the single env of `task_index`.
+    """
+    task_set = get_task_set(task_set_name, config.get("tasks"))
+    if "num_envs" not in config:
+        return task_set.make(int(config.get("task_index", 0)))
+    return gym.vector.SyncVectorEnv(
+        [lambda t=t: task_set.make(t) for t in pinned_tasks(config["num_envs"], task_set.num_tasks)],
+        autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP,
+    )
+
+
+def register_envs() -> None:
+    """tune.register_env every task set under its name (e.g. "minigrid/MT3")."""
+    from ray import tune
+
+    for name in TASK_SET_BUILDERS:
+        tune.register_env(name, lambda config, name=name: make_multitask_env(config, name))
+
+
+def task_counts(task_ids: np.ndarray, num_tasks: int) -> np.ndarray:
+    """Number of samples of each task in a batch of task ids."""
+    return np.bincount(np.asarray(task_ids, dtype=np.int64), minlength=num_tasks)

@@ -1,0 +1,51 @@
+"""Output functions f_theta: one per task (multi-head) or one shared (single-head)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+def _mlp(in_dim: int, hidden: int | None, out_dim: int) -> nn.Module:
+    if hidden is None:
+        return nn.Linear(in_dim, out_dim)
+    return nn.Sequential(nn.Linear(in_dim, hidden), nn.Tanh(), nn.Linear(hidden, out_dim))
+
+
+class MultiHead(nn.Module):
+    """One output function per task, chosen by each sample's task id.
+
+    Samples are grouped by task (one argsort), each group goes through its task's head,
+    and the results are put back in order. benchmarks/heads.py measures this against one
+    batched einsum over all heads: grouping is 2-4x faster at training batch sizes,
+    because the batched form computes every head for every sample.
+    """
+
+    def __init__(self, num_tasks: int, in_dim: int, out_dim: int, hidden: int | None = 128):
+        super().__init__()
+        self.heads = nn.ModuleList(_mlp(in_dim, hidden, out_dim) for _ in range(num_tasks))
+        self.out_dim = out_dim
+
+    def forward(self, v: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
+        """v [B, d], task_id [B] -> [B, out]."""
+        order = torch.argsort(task_id, stable=True)
+        counts = torch.bincount(task_id, minlength=len(self.heads)).tolist()
+        groups = torch.split(v[order], counts)
+        outs = [head(g) for head, g, n in zip(self.heads, groups, counts) if n]
+        out = v.new_empty(v.shape[0], self.out_dim)
+        out[order] = torch.cat(outs)
+        return out
+
+
+class SingleHead(nn.Module):
+    """One shared output function; the one-hot task id is concatenated to its input."""
+
+    def __init__(self, num_tasks: int, in_dim: int, out_dim: int, hidden: int | None = 128):
+        super().__init__()
+        self.num_tasks = num_tasks
+        self.head = _mlp(in_dim + num_tasks, hidden, out_dim)
+
+    def forward(self, v: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
+        """v [B, d], task_id [B] -> [B, out]."""
+        one_hot = nn.functional.one_hot(task_id, self.num_tasks).to(v.dtype)
+        return self.head(torch.cat([v, one_hot], dim=-1))

@@ -1,0 +1,102 @@
+"""The MOORE network: experts -> Gram-Schmidt -> task-weighted mix -> tanh -> output head.
+
+MOE is the same network without Gram-Schmidt; MTPPO / MTSAC use one expert and no task
+encoder. Actor and critic (PPO and SAC alike) are each one MooreNetwork.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import torch
+from torch import nn
+
+from rllib_moore.modules.gram_schmidt import gram_schmidt
+from rllib_moore.modules.heads import MultiHead, SingleHead
+
+METHODS = ("moore", "moe", "mtppo", "mtsac")
+SINGLE_EXPERT_METHODS = ("mtppo", "mtsac")  # one expert, no task encoder
+HEAD_KINDS = ("multi", "single")
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """What the YAML's `config.model_config` sets for the actor and the critic alike."""
+
+    method: str = "moore"
+    num_experts: int = 2  # ignored (1) for the single-expert methods
+    heads: str = "multi"
+    head_hidden: int | None = 128  # hidden units of each output function; None: linear head
+    task_encoder_init: str = "default"  # "default" (PyTorch) or "xavier" (MetaWorld)
+
+    @classmethod
+    def from_model_config(cls, model_config: dict) -> "NetworkConfig":
+        """Reads and checks the known keys of an RLModule's model_config."""
+        from rllib_moore.envs.multitask import unknown_name_message
+
+        known = {f.name for f in fields(cls)}
+        cfg = cls(**{k: v for k, v in dict(model_config or {}).items() if k in known})
+        if cfg.method not in METHODS:
+            raise ValueError(unknown_name_message("method", cfg.method, list(METHODS)))
+        if cfg.heads not in HEAD_KINDS:
+            raise ValueError(unknown_name_message("heads", cfg.heads, list(HEAD_KINDS)))
+        if not isinstance(cfg.num_experts, int) or cfg.num_experts < 1:
+            raise ValueError(f"num_experts={cfg.num_experts!r} is invalid; set num_experts to an integer >= 1")
+        if cfg.task_encoder_init not in ("default", "xavier"):
+            raise ValueError(
+                f"task_encoder_init={cfg.task_encoder_init!r} is invalid; use 'default' or 'xavier'"
+            )
+        return cfg
+
+    @property
+    def k(self) -> int:
+        """The number of experts the network really has."""
+        return 1 if self.method in SINGLE_EXPERT_METHODS else self.num_experts
+
+
+class MooreNetwork(nn.Module):
+    """pi(s, c) = f_theta(tanh(GS(h_phi(s))^T w_c)); also the critic, with out_dim 1."""
+
+    def __init__(self, experts: nn.Module, num_tasks: int, out_dim: int, cfg: NetworkConfig):
+        super().__init__()
+        if cfg.method == "moore" and cfg.k > experts.out_dim:
+            raise ValueError(
+                f"num_experts={cfg.k} is larger than the representation size {experts.out_dim}: "
+                f"Gram-Schmidt cannot make more orthonormal vectors than dimensions; "
+                f"use num_experts <= {experts.out_dim}"
+            )
+        self.cfg = cfg
+        self.experts = experts
+        self.orthogonalise = cfg.method == "moore"
+        self.task_encoder = None
+        if cfg.method not in SINGLE_EXPERT_METHODS:
+            self.task_encoder = nn.Linear(num_tasks, cfg.k, bias=False)  # one-hot -> w_c
+            if cfg.task_encoder_init == "xavier":
+                nn.init.xavier_uniform_(self.task_encoder.weight)
+        head_cls = MultiHead if cfg.heads == "multi" else SingleHead
+        self.head = head_cls(num_tasks, experts.out_dim, out_dim, cfg.head_hidden)
+
+    def expert_representations(self, x: torch.Tensor) -> torch.Tensor:
+        """U_s, orthonormalised for MOORE: [B, k, d]."""
+        u = self.experts(x)
+        return gram_schmidt(u) if self.orthogonalise else u
+
+    def task_weights(self, task_id: torch.Tensor) -> torch.Tensor:
+        """w_c of each sample's task: [B, k] (= one_hot(task_id) @ W^T)."""
+        return self.task_encoder.weight.t()[task_id]
+
+    def representation(self, x: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
+        """v_c = tanh(V_s^T w_c): [B, d]."""
+        v = self.expert_representations(x)  # [B, k, d]
+        if self.task_encoder is None:
+            return torch.tanh(v[:, 0])
+        w = self.task_weights(task_id)  # [B, k]
+        return torch.tanh(torch.bmm(w.unsqueeze(1), v).squeeze(1))
+
+    def forward(self, x: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
+        """[B, ...], [B] -> [B, out_dim]."""
+        return self.head(self.representation(x, task_id), task_id)
+
+    def expert_parameters(self) -> list[nn.Parameter]:
+        """The parameters that transfer freezes: the experts'."""
+        return list(self.experts.parameters())

@@ -1,0 +1,58 @@
+"""The RLModule of multi-task PPO: a MOORE actor and a MOORE critic of the same shape."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import torch
+from ray.rllib.core.columns import Columns
+from ray.rllib.core.rl_module.apis.value_function_api import ValueFunctionAPI
+from ray.rllib.core.rl_module.torch.torch_rl_module import TorchRLModule
+
+from rllib_moore.envs.multitask import OBS, TASK_ID
+from rllib_moore.modules.experts import ConvExperts, MLPExperts
+from rllib_moore.modules.network import MooreNetwork, NetworkConfig
+
+
+def build_experts(obs_space: gym.spaces.Box, k: int) -> torch.nn.Module:
+    """The paper's CNN for image observations [C, H, W], its MLP for vectors."""
+    if len(obs_space.shape) == 3:
+        return ConvExperts(k, obs_space.shape)
+    if len(obs_space.shape) == 1:
+        return MLPExperts(k, obs_space.shape[0])
+    raise ValueError(f"observation shape {obs_space.shape} is not supported; use [C, H, W] images or flat vectors")
+
+
+def check_multitask_space(space: gym.Space) -> tuple[gym.spaces.Box, int]:
+    """(the task's observation space, the number of tasks) of a task-id observation space."""
+    if not (isinstance(space, gym.spaces.Dict) and OBS in space.spaces and TASK_ID in space.spaces):
+        raise ValueError(
+            f"observation space {space} has no task id; use an env registered by rllib_moore "
+            f"(observations {{'{OBS}': ..., '{TASK_ID}': ...}}), see `rllib list`"
+        )
+    return space[OBS], int(space[TASK_ID].n)
+
+
+class MoorePPOTorchRLModule(TorchRLModule, ValueFunctionAPI):
+    """Actor: logits of pi(a | s, c). Critic: V(s, c). Env runners build the actor only."""
+
+    def setup(self):
+        obs_space, num_tasks = check_multitask_space(self.observation_space)
+        cfg = NetworkConfig.from_model_config(self.model_config)
+        self.num_tasks = num_tasks
+        self.actor = MooreNetwork(build_experts(obs_space, cfg.k), num_tasks, self.action_space.n, cfg)
+        if not self.inference_only:
+            self.critic = MooreNetwork(build_experts(obs_space, cfg.k), num_tasks, 1, cfg)
+
+    def _forward(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
+        obs = batch[Columns.OBS]
+        return {Columns.ACTION_DIST_INPUTS: self.actor(obs[OBS], obs[TASK_ID].long())}
+
+    def compute_values(self, batch: dict[str, Any], embeddings: Any = None) -> torch.Tensor:
+        """V(s, c): [B]."""
+        obs = batch[Columns.OBS]
+        return self.critic(obs[OBS], obs[TASK_ID].long()).squeeze(-1)
+
+    def get_non_inference_attributes(self) -> list[str]:
+        return ["critic"]
