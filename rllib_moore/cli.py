@@ -23,8 +23,7 @@ from typing import Any
 import yaml
 
 
-class UsageError(Exception):
-    """Bad input: printed as one line, exit code 2, nothing written."""
+from rllib_moore.errors import UsageError
 
 
 # ---------------------------------------------------------------------------------------

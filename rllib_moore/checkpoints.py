@@ -1,0 +1,69 @@
+"""Reading rllib-moore checkpoints: the trained module and the config it was trained with."""
+
+from __future__ import annotations
+
+import pickle
+from dataclasses import dataclass
+from pathlib import Path
+
+from rllib_moore.errors import UsageError
+
+MODULE_PATH = ("learner_group", "learner", "rl_module", "default_policy")
+
+
+@dataclass
+class CheckpointPolicy:
+    """A checkpoint's RLModule with the AlgorithmConfig of its run."""
+
+    module: object
+    config: object
+    path: Path
+
+    @property
+    def task_set(self):
+        from rllib_moore.envs.multitask import get_task_set
+
+        return get_task_set(self.config.env, self.config.env_config.get("tasks"))
+
+    def evaluate(self, episodes_per_task: int = 16, seed: int = 0) -> dict:
+        """The paper's evaluation of this policy: per-task results and their mean."""
+        from rllib_moore.algorithms.evaluation import PerTaskEvaluator, summarise
+
+        task_set = self.task_set
+        slots = list(range(task_set.num_tasks * episodes_per_task))
+        evaluator = PerTaskEvaluator(task_set, episodes_per_task, slots, seed)
+        return summarise([evaluator.run(self.module)], task_set.task_names)
+
+
+def checkpoint_algorithm_config(path: str | Path):
+    """(algorithm class, AlgorithmConfig) stored in an RLlib algorithm checkpoint."""
+    from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
+
+    from rllib_moore.algorithms import ALGORITHMS
+
+    p = Path(path).expanduser()
+    if not p.is_dir():
+        raise UsageError(f"checkpoint '{path}' does not exist; pass a checkpoint_NNNNNN directory written by `rllib train file --checkpoint-at-end`")
+    if not (p / "rllib_checkpoint.json").is_file() or not (p / "class_and_ctor_args.pkl").is_file():
+        raise UsageError(f"'{path}' is not an RLlib algorithm checkpoint (no rllib_checkpoint.json); pass a checkpoint_NNNNNN directory of a trial")
+    with open(p / "class_and_ctor_args.pkl", "rb") as f:
+        ctor = pickle.load(f)
+    algo_cls = ctor["class"]
+    if not isinstance(algo_cls, type) or not issubclass(algo_cls, tuple(ALGORITHMS.values())):
+        raise UsageError(f"'{path}' holds a {getattr(algo_cls, '__name__', algo_cls)} checkpoint, not one of {', '.join(ALGORITHMS)}; pass a checkpoint written by rllib-moore")
+    args, kwargs = ctor["ctor_args_and_kwargs"]
+    state = kwargs.get("config") if "config" in kwargs else args[0]
+    config = state if isinstance(state, AlgorithmConfig) else AlgorithmConfig.from_state(state)
+    return algo_cls, config
+
+
+def load_policy(path: str | Path) -> CheckpointPolicy:
+    """The trained RLModule (actor and critic) and config of an algorithm checkpoint."""
+    from ray.rllib.core.rl_module.rl_module import RLModule
+
+    _, config = checkpoint_algorithm_config(path)
+    module_dir = Path(path).expanduser().joinpath(*MODULE_PATH)
+    if not module_dir.is_dir():
+        raise UsageError(f"'{path}' has no module at {'/'.join(MODULE_PATH)}; pass a checkpoint written by rllib-moore")
+    module = RLModule.from_checkpoint(str(module_dir))
+    return CheckpointPolicy(module=module, config=config, path=Path(path))

@@ -1,0 +1,126 @@
+"""The `rllib` console script: a real one-iteration run, `rllib evaluate`, and bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+MT3 = ROOT / "tuned_examples" / "minigrid_mt3_moore.yaml"
+RLLIB = shutil.which("rllib") or str(Path(sys.executable).with_name("rllib"))
+
+
+def rllib(*args: str, cwd: Path, timeout: float = 600) -> subprocess.CompletedProcess:
+    env = {**os.environ, "RAY_ENABLE_UV_RUN_RUNTIME_ENV": "0"}
+    return subprocess.run([RLLIB, *args], cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> dict:
+    """One real iteration of the MT3 tuned example, sampling in the driver, checkpointed."""
+    work = tmp_path_factory.mktemp("train")
+    out = rllib("train", "file", str(MT3), "--local-mode", "--stop", '{"training_iteration": 1}',
+                "--checkpoint-at-end", "--storage-path", str(work / "results"), "--ray-num-cpus", "2", cwd=work)
+    assert out.returncode == 0, out.stderr[-3000:]
+    checkpoints = sorted((work / "results").glob("minigrid-mt3-moore/*/checkpoint_*"))
+    assert checkpoints, out.stdout[-2000:]
+    return {"work": work, "stdout": out.stdout, "checkpoint": checkpoints[-1]}
+
+
+def test_train_file_runs_one_iteration(trained):
+    trial_dir = trained["checkpoint"].parent
+    result = json.loads((trial_dir / "result.json").read_text().splitlines()[-1])
+    assert result["training_iteration"] == 1
+    assert result["num_env_steps_sampled_lifetime"] == 6000  # 2000 vector steps x 3 tasks
+    ev = result["evaluation"]["env_runners"]
+    assert set(ev["per_task"]) == {"LavaGapS7", "RedBlueDoors-6x6", "MemoryS11"}
+    assert ev["num_episodes"] == 48  # 16 per task
+    per_task = [v["episode_return_mean"] for v in ev["per_task"].values()]
+    assert ev["episode_return_mean"] == pytest.approx(sum(per_task) / 3)
+    assert "it 1 | 6000 steps | eval return" in trained["stdout"]  # per-task progress line
+    assert list(trial_dir.glob("events.out.tfevents.*")), "no TensorBoard file"
+    learner = result["learners"]["default_policy"]
+    assert all(abs(learner[k]) < 1e6 for k in ("policy_loss", "vf_loss", "entropy"))
+
+
+def test_evaluate_checkpoint(trained):
+    out = rllib("evaluate", str(trained["checkpoint"]), "--episodes", "2", "--json", cwd=trained["work"])
+    assert out.returncode == 0, out.stderr[-3000:]
+    results = json.loads(out.stdout[out.stdout.index("{"):])
+    assert results["num_episodes"] == 6
+    assert set(results["per_task"]) == {"LavaGapS7", "RedBlueDoors-6x6", "MemoryS11"}
+
+
+def test_existing_results_are_not_overwritten(trained):
+    results = trained["work"] / "results"
+    before = sorted(p.name for p in results.rglob("*"))
+    out = rllib("train", "file", str(MT3), "--local-mode", "--storage-path", str(results), cwd=trained["work"])
+    assert out.returncode == 2
+    assert "already exists" in out.stderr and "--resume" in out.stderr
+    assert sorted(p.name for p in results.rglob("*")) == before
+
+
+BAD_YAML = {
+    "missing.yaml": (None, "does not exist"),
+    "syntax.yaml": ("exp:\n  run: MTPPO\n  env: [minigrid/MT3\n", "is not valid YAML"),
+    "run.yaml": ("exp:\n  run: MTPP0\n  env: minigrid/MT3\n", "unknown run 'MTPP0'; did you mean 'MTPPO'"),
+    "env.yaml": ("exp:\n  run: MTPPO\n  env: minigrid/MT4\n", "unknown env 'minigrid/MT4'; did you mean"),
+    "task.yaml": ("exp:\n  run: MTPPO\n  env: custom\n  config:\n    env_config:\n      tasks: [MiniGrid-Nope-v0]\n",
+                  "unknown task 'MiniGrid-Nope-v0'"),
+    "method.yaml": ("exp:\n  run: MTPPO\n  env: minigrid/MT3\n  config:\n    model_config: {method: moorr}\n",
+                    "unknown method 'moorr'; did you mean 'moore'"),
+    "experts.yaml": ("exp:\n  run: MTPPO\n  env: minigrid/MT3\n  config:\n    model_config: {num_experts: 0}\n",
+                     "num_experts=0 is invalid"),
+    "grid.yaml": ("exp:\n  run: MTPPO\n  env: minigrid/MT3\n  config:\n    model_config:\n      method: {grid_search: [moore, mooe]}\n",
+                  "unknown method 'mooe'"),
+    "heads.yaml": ("exp:\n  run: MTPPO\n  env: minigrid/MT3\n  config:\n    model_config: {heads: double}\n",
+                   "unknown heads 'double'"),
+    "too_many_experts.yaml": ("exp:\n  run: MTPPO\n  env: minigrid/MT3\n  config:\n    model_config: {num_experts: 1025}\n",
+                              "Gram-Schmidt cannot make more orthonormal vectors than dimensions"),
+    "norun.yaml": ("exp:\n  env: minigrid/MT3\n", "has no 'run'"),
+    "notamapping.yaml": ("- a\n- b\n", "must map experiment names"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BAD_YAML))
+def test_bad_experiment_file(tmp_path, name):
+    text, message = BAD_YAML[name]
+    if text is not None:
+        (tmp_path / name).write_text(text)
+    out = rllib("train", "file", name, "--storage-path", str(tmp_path / "results"), cwd=tmp_path, timeout=120)
+    assert out.returncode == 2, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("rllib: error:"), out.stderr
+    assert message in lines[0]
+    assert not (tmp_path / "results").exists()
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["train", "file", str(MT3), "--stop", "{not json"], "is not a JSON object"),
+        (["train", "file", str(MT3), "--resume"], "no experiment 'minigrid-mt3-moore'"),
+        (["evaluate", "no/such/checkpoint"], "does not exist"),
+        (["evaluate", str(ROOT / "tuned_examples")], "is not an RLlib algorithm checkpoint"),
+        (["evaluate", str(ROOT), "--episodes", "0"], "--episodes 0 is invalid"),
+    ],
+)
+def test_bad_command_line(tmp_path, args, message):
+    out = rllib(*args, "--storage-path", str(tmp_path / "r"), cwd=tmp_path, timeout=120) if args[0] == "train" \
+        else rllib(*args, cwd=tmp_path, timeout=120)
+    assert out.returncode == 2, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], out.stderr
+
+
+def test_list(tmp_path):
+    out = rllib("list", cwd=tmp_path, timeout=120)
+    assert out.returncode == 0
+    for word in ("minigrid/MT3", "minigrid/MT5", "minigrid/MT7", "moore", "moe", "mtppo", "MTPPO"):
+        assert word in out.stdout

@@ -1,0 +1,327 @@
+"""The MOORE PPO RLModule, built through RLlib's RLModuleSpec: shapes, experts, heads, errors."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from ray.rllib.core.columns import Columns
+from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+
+from rllib_moore.envs import get_task_set
+from rllib_moore.modules import MooreNetwork, MoorePPOTorchRLModule, NetworkConfig
+from rllib_moore.modules.experts import ConvExperts, MLPExperts
+from rllib_moore.modules.heads import MultiHead, SingleHead
+
+METHODS = ("moore", "moe", "mtppo")
+HEADS = ("multi", "single")
+NUM_ACTIONS = 7
+B = 12
+K = 3
+
+
+@pytest.fixture(scope="module")
+def minigrid_space() -> gym.spaces.Dict:
+    env = get_task_set("minigrid/MT3").make(0)
+    space = env.observation_space
+    env.close()
+    return space
+
+
+@pytest.fixture(scope="module")
+def vector_space() -> gym.spaces.Dict:
+    """A MetaWorld-like space: 39-dim vector observations, 3 tasks."""
+    return gym.spaces.Dict(
+        {"obs": gym.spaces.Box(-np.inf, np.inf, (39,), np.float32), "task_id": gym.spaces.Discrete(3)}
+    )
+
+
+def build(space, inference_only=False, **model_config) -> MoorePPOTorchRLModule:
+    torch.manual_seed(0)
+    return RLModuleSpec(
+        module_class=MoorePPOTorchRLModule,
+        observation_space=space,
+        action_space=gym.spaces.Discrete(NUM_ACTIONS),
+        model_config=model_config,
+        inference_only=inference_only,
+    ).build()
+
+
+def image_batch(n=B, task_ids=None, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randint(0, 11, (n, 3, 7, 7), generator=g).float()  # MiniGrid codes are small ints
+    tid = torch.arange(n) % 3 if task_ids is None else torch.as_tensor(task_ids)
+    return {Columns.OBS: {"obs": x, "task_id": tid}}
+
+
+def vector_batch(n=B, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return {Columns.OBS: {"obs": torch.randn(n, 39, generator=g), "task_id": torch.arange(n) % 3}}
+
+
+def test_obs_space_from_env(minigrid_space):
+    assert Columns.OBS == "obs"
+    assert isinstance(minigrid_space, gym.spaces.Dict)
+    assert minigrid_space["obs"].shape == (3, 7, 7) and minigrid_space["obs"].dtype == np.float32
+    assert minigrid_space["task_id"] == gym.spaces.Discrete(3)
+
+
+@pytest.mark.parametrize("heads", HEADS)
+@pytest.mark.parametrize("method", METHODS)
+def test_forward_shapes_minigrid(minigrid_space, method, heads):
+    module = build(minigrid_space, method=method, heads=heads, num_experts=K)
+    assert isinstance(module, MoorePPOTorchRLModule)
+    assert isinstance(module.actor.experts, ConvExperts)
+    batch = image_batch()
+    out = module.forward_train(batch)
+    logits = out[Columns.ACTION_DIST_INPUTS]
+    assert logits.shape == (B, NUM_ACTIONS)
+    assert torch.isfinite(logits).all()
+    values = module.compute_values(batch)
+    assert values.shape == (B,)
+    assert torch.isfinite(values).all()
+    # Exploration / inference passes give the same logits as the train pass (no dropout etc.).
+    with torch.no_grad():
+        torch.testing.assert_close(module.forward_inference(batch)[Columns.ACTION_DIST_INPUTS], logits.detach())
+        torch.testing.assert_close(module.forward_exploration(batch)[Columns.ACTION_DIST_INPUTS], logits.detach())
+    # The output depends on the task id (every method conditions on the task).
+    other = image_batch()
+    other[Columns.OBS]["task_id"] = (other[Columns.OBS]["task_id"] + 1) % 3
+    assert not torch.allclose(module.forward_train(other)[Columns.ACTION_DIST_INPUTS], logits)
+
+
+@pytest.mark.parametrize("heads", HEADS)
+@pytest.mark.parametrize("method", METHODS)
+def test_forward_shapes_vector(vector_space, method, heads):
+    module = build(vector_space, method=method, heads=heads, num_experts=K)
+    assert isinstance(module.actor.experts, MLPExperts)
+    assert isinstance(module.critic.experts, MLPExperts)
+    batch = vector_batch()
+    assert module.forward_train(batch)[Columns.ACTION_DIST_INPUTS].shape == (B, NUM_ACTIONS)
+    assert module.compute_values(batch).shape == (B,)
+    k = 1 if method == "mtppo" else K
+    assert module.actor.expert_representations(batch["obs"]["obs"]).shape == (B, k, 400)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_experts_and_task_encoder(minigrid_space, method):
+    module = build(minigrid_space, method=method, num_experts=K)
+    x = image_batch()["obs"]["obs"]
+    for net in (module.actor, module.critic):
+        if method == "mtppo":
+            assert net.task_encoder is None
+            assert net.experts.num_experts == 1
+            assert net.expert_representations(x).shape == (B, 1, 1024)
+        else:
+            assert isinstance(net.task_encoder, torch.nn.Linear)
+            assert net.task_encoder.weight.shape == (K, 3)
+            assert net.experts.num_experts == K
+            assert net.expert_representations(x).shape == (B, K, 1024)
+    # Actor and critic do not share experts.
+    assert module.actor.experts is not module.critic.experts
+    assert {id(p) for p in module.actor.parameters()}.isdisjoint(id(p) for p in module.critic.parameters())
+
+
+def test_mtppo_ignores_num_experts(minigrid_space):
+    module = build(minigrid_space, method="mtppo", num_experts=5)
+    assert module.actor.experts.num_experts == 1 and module.actor.task_encoder is None
+
+
+def _gram_error(v):
+    k = v.shape[1]
+    return (v @ v.transpose(1, 2) - torch.eye(k)).abs().max().item()
+
+
+@pytest.mark.parametrize("k", [2, 4])
+def test_moore_representations_orthonormal(minigrid_space, vector_space, k):
+    module = build(minigrid_space, method="moore", num_experts=k)
+    with torch.no_grad():
+        for net in (module.actor, module.critic):
+            v = net.expert_representations(image_batch(32)["obs"]["obs"])
+            assert v.shape == (32, k, 1024)
+            assert _gram_error(v) < 1e-4
+    module = build(vector_space, method="moore", num_experts=k)
+    with torch.no_grad():
+        v = module.actor.expert_representations(vector_batch(32)["obs"]["obs"])
+    assert v.shape == (32, k, 400)
+    assert _gram_error(v) < 1e-4
+
+
+def test_moe_representations_not_orthonormal(minigrid_space, vector_space):
+    for space, batch in ((minigrid_space, image_batch(32)), (vector_space, vector_batch(32))):
+        module = build(space, method="moe", num_experts=4)
+        with torch.no_grad():
+            v = module.actor.expert_representations(batch["obs"]["obs"])
+            assert _gram_error(v) > 0.1
+            # ... and they are the raw expert outputs.
+            torch.testing.assert_close(v, module.actor.experts(batch["obs"]["obs"]))
+
+
+def test_representation_is_tanh_of_task_mix(minigrid_space):
+    """v_c = tanh(sum_i w_c[i] * V_s[i]), with w_c the task's column of the task encoder."""
+    module = build(minigrid_space, method="moore", num_experts=K)
+    net = module.actor
+    batch = image_batch()
+    x, tid = batch["obs"]["obs"], batch["obs"]["task_id"]
+    with torch.no_grad():
+        v = net.expert_representations(x)
+        w = net.task_encoder(torch.nn.functional.one_hot(tid, 3).float())  # [B, k]
+        expected = torch.tanh((w.unsqueeze(-1) * v).sum(1))
+        torch.testing.assert_close(net.representation(x, tid), expected, atol=1e-6, rtol=1e-5)
+        logits = torch.stack([net.head.heads[int(t)](expected[i]) for i, t in enumerate(tid)])
+        torch.testing.assert_close(module.forward_train(batch)[Columns.ACTION_DIST_INPUTS], logits, atol=1e-5, rtol=1e-5)
+
+
+def _head_grads(heads: MultiHead) -> list[bool]:
+    """For each head: does any of its parameters have a nonzero gradient?"""
+    return [any(p.grad is not None and p.grad.abs().sum() > 0 for p in h.parameters()) for h in heads.heads]
+
+
+@pytest.mark.parametrize("method", ["moore", "moe", "mtppo"])
+@pytest.mark.parametrize("task", [0, 1])
+def test_multi_head_gradient_only_from_own_task(minigrid_space, method, task):
+    module = build(minigrid_space, method=method, heads="multi", num_experts=K)
+    tid = torch.tensor([0, 1, 1, 0, 1, 0, 0, 1])  # tasks 0 and 1 only
+    batch = image_batch(len(tid), task_ids=tid)
+    mask = tid == task
+
+    logits = module.forward_train(batch)[Columns.ACTION_DIST_INPUTS]
+    logits[mask].sum().backward()
+    expected = [i == task for i in range(3)]
+    assert _head_grads(module.actor.head) == expected
+    for p in module.actor.head.heads[2].parameters():  # task 2 has no sample: head never used
+        assert p.grad is None or (p.grad == 0).all()
+    # The shared experts do get gradient.
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in module.actor.experts.parameters())
+
+    module.zero_grad(set_to_none=True)
+    values = module.compute_values(batch)
+    values[mask].sum().backward()
+    assert _head_grads(module.critic.head) == expected
+    assert all(p.grad is None for p in module.actor.parameters())
+
+
+def test_multi_head_routes_samples_in_order():
+    torch.manual_seed(0)
+    head = MultiHead(num_tasks=4, in_dim=6, out_dim=3, hidden=8)
+    v = torch.randn(20, 6)
+    tid = torch.tensor([3, 0, 2, 2, 1, 0, 3, 3, 1, 0, 2, 0, 0, 1, 3, 2, 2, 0, 1, 3])
+    out = head(v, tid)
+    expected = torch.stack([head.heads[int(t)](v[i]) for i, t in enumerate(tid)])
+    torch.testing.assert_close(out, expected)
+    # A batch of only one task, and a batch with a missing task.
+    only = torch.full((5,), 2)
+    torch.testing.assert_close(head(v[:5], only), head.heads[2](v[:5]))
+    tid = torch.tensor([1, 3, 1, 3])
+    torch.testing.assert_close(head(v[:4], tid), torch.stack([head.heads[int(t)](v[i]) for i, t in enumerate(tid)]))
+
+
+def test_single_head_shared_and_task_conditioned(minigrid_space):
+    module = build(minigrid_space, method="moore", heads="single", num_experts=K)
+    assert isinstance(module.actor.head, SingleHead) and isinstance(module.critic.head, SingleHead)
+    batch = image_batch()
+    logits = module.forward_train(batch)[Columns.ACTION_DIST_INPUTS]
+    tid = batch["obs"]["task_id"]
+    logits[tid == 0].sum().backward()
+    # The one shared head gets gradient from task-0 samples.
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in module.actor.head.parameters())
+    # Its input is [v_c, one_hot(c)]: the first layer has d + n_tasks inputs.
+    first = module.actor.head.head[0]
+    assert first.in_features == 1024 + 3
+
+
+def test_head_hidden_none_gives_linear_heads(minigrid_space):
+    module = build(minigrid_space, method="moore", heads="multi", head_hidden=None, num_experts=K)
+    assert all(isinstance(h, torch.nn.Linear) for h in module.actor.head.heads)
+    assert module.forward_train(image_batch())[Columns.ACTION_DIST_INPUTS].shape == (B, NUM_ACTIONS)
+
+
+def test_xavier_task_encoder_init(minigrid_space):
+    module = build(minigrid_space, method="moore", num_experts=K, task_encoder_init="xavier")
+    w = module.actor.task_encoder.weight
+    bound = (6.0 / (w.shape[0] + w.shape[1])) ** 0.5
+    assert w.abs().max() <= bound
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_inference_only_has_no_critic(minigrid_space, method):
+    module = build(minigrid_space, inference_only=True, method=method, num_experts=K)
+    assert module.inference_only
+    assert not hasattr(module, "critic")
+    assert not any(name.startswith("critic") for name, _ in module.named_parameters())
+    batch = image_batch()
+    with torch.no_grad():
+        assert module.forward_inference(batch)[Columns.ACTION_DIST_INPUTS].shape == (B, NUM_ACTIONS)
+    # Its actor weights load into / from a full module.
+    full = build(minigrid_space, method=method, num_experts=K)
+    state = {k: v for k, v in full.get_state().items()} if isinstance(full.get_state(), dict) else full.get_state()
+    module.set_state(state)
+    with torch.no_grad():
+        torch.testing.assert_close(
+            module.forward_inference(batch)[Columns.ACTION_DIST_INPUTS],
+            full.forward_inference(batch)[Columns.ACTION_DIST_INPUTS],
+        )
+
+
+def test_bad_method_suggests(minigrid_space):
+    with pytest.raises(ValueError, match="did you mean 'moore'"):
+        build(minigrid_space, method="moorr")
+
+
+@pytest.mark.parametrize("bad", [0, -1, 2.5, "2"])
+def test_bad_num_experts(minigrid_space, bad):
+    with pytest.raises(ValueError, match="num_experts"):
+        build(minigrid_space, method="moore", num_experts=bad)
+
+
+def test_bad_heads(minigrid_space):
+    with pytest.raises(ValueError, match="heads"):
+        build(minigrid_space, method="moore", heads="double")
+
+
+def test_bad_task_encoder_init(minigrid_space):
+    with pytest.raises(ValueError, match="task_encoder_init"):
+        build(minigrid_space, task_encoder_init="orthogonal")
+
+
+def test_obs_space_without_task_id():
+    with pytest.raises(ValueError, match="task id"):
+        build(gym.spaces.Box(0, 255, (3, 7, 7), np.float32))
+
+
+def test_moore_more_experts_than_dimensions_network():
+    class TinyExperts(torch.nn.Module):
+        out_dim = 2
+        num_experts = 3
+
+        def forward(self, x):
+            return x.view(x.shape[0], 3, 2)
+
+    with pytest.raises(ValueError, match="Gram-Schmidt"):
+        MooreNetwork(TinyExperts(), 2, 4, NetworkConfig(method="moore", num_experts=3))
+    # MOE has no orthogonality constraint: the same sizes are fine.
+    net = MooreNetwork(TinyExperts(), 2, 4, NetworkConfig(method="moe", num_experts=3))
+    assert net(torch.randn(5, 6), torch.tensor([0, 1, 0, 1, 1])).shape == (5, 4)
+    # k = d is allowed for MOORE.
+    TinyExperts.num_experts = 2
+    MooreNetwork(TinyExperts(), 2, 4, NetworkConfig(method="moore", num_experts=2))
+
+
+def test_moore_more_experts_than_dimensions_module():
+    """Through RLModuleSpec. A MetaWorld-like Box((39,)) with num_experts=401 (> 400) builds 401
+    MLPs (~130M parameters, seconds) before failing; a small image gives the same check cheaply:
+    ConvExperts on a [3, 4, 4] view has a 64-dim representation."""
+    space = gym.spaces.Dict(
+        {"obs": gym.spaces.Box(0, 255, (3, 4, 4), np.float32), "task_id": gym.spaces.Discrete(2)}
+    )
+    with pytest.raises(ValueError, match="Gram-Schmidt"):
+        build(space, method="moore", num_experts=65)
+    module = build(space, method="moore", num_experts=64)  # k = d is fine
+    batch = {Columns.OBS: {"obs": torch.rand(5, 3, 4, 4) * 10, "task_id": torch.tensor([0, 1, 1, 0, 1])}}
+    v = module.actor.expert_representations(batch["obs"]["obs"])
+    assert v.shape == (5, 64, 64)
+    assert _gram_error(v.double()) < 5e-3
+    assert module.forward_train(batch)[Columns.ACTION_DIST_INPUTS].shape == (5, NUM_ACTIONS)
+    # MOE has no such limit.
+    assert build(space, method="moe", num_experts=65).actor.experts.num_experts == 65

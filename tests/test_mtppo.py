@@ -1,0 +1,105 @@
+"""Multi-task PPO: equal samples per task, per-task advantages, the critic's epochs, a real update."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import ray
+import torch
+
+from rllib_moore.algorithms import MTPPOConfig
+from rllib_moore.algorithms.mtppo import standardize_per_task
+from rllib_moore.envs import TASK_ID, register_envs
+
+
+@pytest.fixture(scope="module", autouse=True)
+def ray_local():
+    ray.init(num_cpus=2, include_dashboard=False, ignore_reinit_error=True)
+    register_envs()
+    yield
+    ray.shutdown()
+
+
+def small_config(**training) -> MTPPOConfig:
+    return (
+        MTPPOConfig()
+        .environment("minigrid/MT3")
+        .rl_module(model_config={"method": "moore", "num_experts": 2})
+        .multitask(steps_per_task=64, minibatch_size_per_task=32, eval_episodes_per_task=1)
+        .training(num_epochs=2, **training)
+        .debugging(seed=0)
+    )
+
+
+def test_sub_envs_are_pinned_and_samples_equal_per_task():
+    algo = small_config().build_algo()
+    try:
+        episodes = algo.env_runner.sample(num_timesteps=3 * 64)
+        counts = np.zeros(3, dtype=int)
+        for episode in episodes:
+            tasks = np.unique(episode.get_observations()[TASK_ID])
+            assert len(tasks) == 1  # an episode never changes task
+            counts[tasks[0]] += len(episode)
+        assert counts.tolist() == [64, 64, 64]
+        envs = algo.env_runner.env.unwrapped.envs
+        assert [env.task_id for env in envs] == [0, 1, 2]
+        assert [env.unwrapped.spec.id for env in envs] == [
+            "MiniGrid-LavaGapS7-v0", "MiniGrid-RedBlueDoors-6x6-v0", "MiniGrid-MemoryS11-v0"]
+    finally:
+        algo.stop()
+
+
+def test_advantages_are_standardised_per_task():
+    gen = torch.Generator().manual_seed(0)
+    task = torch.tensor([0] * 50 + [1] * 30 + [2] * 20)
+    adv = torch.randn(100, generator=gen) * torch.tensor([1.0] * 50 + [10.0] * 30 + [0.1] * 20) + task * 5
+    mask = torch.ones(100, dtype=torch.bool)
+    mask[-1] = False  # an artificial bootstrap row: not part of the statistics
+    out = standardize_per_task(adv, task, mask)
+    for t in range(3):
+        rows = (task == t) & mask
+        assert out[rows].mean().item() == pytest.approx(0.0, abs=1e-5)
+        assert out[rows].std().item() == pytest.approx(1.0, abs=1e-4)
+    # per task, not over the batch: the task with a large scale does not shrink the others
+    assert not torch.allclose(out, (adv - adv.mean()) / adv.std())
+
+
+def _params(algo, net: str) -> list[torch.Tensor]:
+    module = algo.learner_group._learner.module["default_policy"]
+    return [p.detach().clone() for p in getattr(module, net).parameters()]
+
+
+def test_one_iteration_updates_actor_and_critic():
+    algo = small_config().build_algo()
+    try:
+        actor, critic = _params(algo, "actor"), _params(algo, "critic")
+        result = algo.train()
+        assert result["num_env_steps_sampled_lifetime"] == 3 * 64
+        learner = result["learners"]["default_policy"]
+        for key in ("policy_loss", "vf_loss", "entropy"):
+            assert np.isfinite(learner[key])
+        assert any(not torch.equal(a, b) for a, b in zip(actor, _params(algo, "actor")))
+        assert any(not torch.equal(a, b) for a, b in zip(critic, _params(algo, "critic")))
+        ev = result["evaluation"]["env_runners"]
+        assert ev["num_episodes"] == 3 and set(ev["per_task"]) == {"LavaGapS7", "RedBlueDoors-6x6", "MemoryS11"}
+    finally:
+        algo.stop()
+
+
+def test_critic_trains_only_its_own_epochs():
+    algo = small_config().multitask(critic_num_epochs=0).build_algo()
+    try:
+        actor, critic = _params(algo, "actor"), _params(algo, "critic")
+        algo.train()
+        assert any(not torch.equal(a, b) for a, b in zip(actor, _params(algo, "actor")))
+        assert all(torch.equal(a, b) for a, b in zip(critic, _params(algo, "critic")))
+    finally:
+        algo.stop()
+
+
+def test_batch_sizes_follow_the_task_count():
+    cfg = small_config()
+    cfg.validate()
+    assert cfg.train_batch_size_per_learner == 3 * 64
+    assert cfg.minibatch_size == 3 * 32
+    assert cfg.num_envs_per_env_runner == 3

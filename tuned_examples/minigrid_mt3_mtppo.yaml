@@ -1,0 +1,19 @@
+# MTPPO with multi-task PPO on MiniGrid MT3: the paper's full schedule, 100 iterations x
+# 2000 vector steps x 3 tasks = 600k env steps, evaluated every iteration (16 episodes
+# per task, stochastic policy, undiscounted return). Every setting not written here is the
+# paper's, as MTPPOConfig's default (README "Settings").
+minigrid-mt3-mtppo:
+  run: MTPPO
+  env: minigrid/MT3
+  stop:
+    training_iteration: 100
+  config:
+    seed: 0
+    model_config:
+      method: mtppo        # one expert, no task encoder
+      heads: multi
+    # Evaluation on its own env runner, in parallel to training (it evaluates the weights
+    # each iteration starts with); --local-mode runs it in the driver, after training.
+    evaluation_num_env_runners: 1
+    evaluation_parallel_to_training: true
+    restart_failed_env_runners: true
