@@ -85,17 +85,12 @@ def check_experiment(name: str, spec: Any) -> None:
 
 def check_model_config(model_config: dict, task_set) -> None:
     """The network settings are valid for this task set (method, heads, num_experts)."""
-    from rllib_moore.modules.network import NetworkConfig
+    from rllib_moore.modules.network import NetworkConfig, check_num_experts
     from rllib_moore.modules.ppo_module import build_experts
 
     cfg = NetworkConfig.from_model_config(model_config)
     if cfg.method == "moore":
-        size = build_experts(task_set.make(0).observation_space["obs"], 1).out_dim
-        if cfg.k > size:
-            raise ValueError(
-                f"num_experts={cfg.k} is larger than the representation size {size}: Gram-Schmidt "
-                f"cannot make more orthonormal vectors than dimensions; use num_experts <= {size}"
-            )
+        check_num_experts(cfg, build_experts(task_set.make(0).observation_space["obs"], 1).out_dim)
 
 
 def expand_grid(config: Any) -> list[dict]:

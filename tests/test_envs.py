@@ -47,7 +47,7 @@ def test_fast_gen_obs_matches_minigrid(task_index, walls):
     task_set = get_task_set("minigrid/MT7")
     env = task_set.make(task_index)
     base = env.unwrapped
-    assert base.spec.id == MINIGRID_TASK_SETS["MT7"][task_index]
+    assert base.spec.id == MINIGRID_TASK_SETS["MT7"][task_index] == f"MiniGrid-{EXPECTED['MT7'][task_index]}-v0"
     if walls == "flipped":
         base.see_through_walls = not base.see_through_walls
     rng = np.random.default_rng(task_index)
@@ -68,8 +68,8 @@ def test_fast_gen_obs_matches_minigrid(task_index, walls):
 
 
 def test_fast_gen_obs_covers_carrying_and_open_doors():
-    """The rollouts above only mean something if they meet the hard cases: a carried object
-    and an open door in view (DoorKey), and closed doors hiding cells (RedBlueDoors)."""
+    """The comparison meets the hard cases: a carried object (drawn in the agent's cell)
+    and an open door in view (open doors do not hide what lies behind them). DoorKey-6x6."""
     task_set = get_task_set("minigrid/MT7")
     env = task_set.make(0)  # DoorKey-6x6
     base = env.unwrapped

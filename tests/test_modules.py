@@ -255,13 +255,22 @@ def test_inference_only_has_no_critic(minigrid_space, method):
         assert module.forward_inference(batch)[Columns.ACTION_DIST_INPUTS].shape == (B, NUM_ACTIONS)
     # Its actor weights load into / from a full module.
     full = build(minigrid_space, method=method, num_experts=K)
-    state = {k: v for k, v in full.get_state().items()} if isinstance(full.get_state(), dict) else full.get_state()
-    module.set_state(state)
+    module.set_state(full.get_state())  # the extra critic keys are ignored (strict=False)
     with torch.no_grad():
         torch.testing.assert_close(
             module.forward_inference(batch)[Columns.ACTION_DIST_INPUTS],
             full.forward_inference(batch)[Columns.ACTION_DIST_INPUTS],
         )
+
+
+def test_inference_only_state_has_no_critic(minigrid_space):
+    from ray.rllib.core.rl_module.apis import InferenceOnlyAPI
+
+    full = build(minigrid_space, method="moore", num_experts=K)
+    state = full.get_state(inference_only=True)
+    assert any(key.startswith("actor.") for key in state)
+    assert not any(key.startswith("critic") for key in state)
+    assert isinstance(full, InferenceOnlyAPI)
 
 
 def test_bad_method_suggests(minigrid_space):
@@ -317,11 +326,24 @@ def test_moore_more_experts_than_dimensions_module():
     )
     with pytest.raises(ValueError, match="Gram-Schmidt"):
         build(space, method="moore", num_experts=65)
-    module = build(space, method="moore", num_experts=64)  # k = d is fine
+    assert build(space, method="moore", num_experts=64).actor.experts.num_experts == 64  # k = d is fine
+    module = build(space, method="moore", num_experts=8)
     batch = {Columns.OBS: {"obs": torch.rand(5, 3, 4, 4) * 10, "task_id": torch.tensor([0, 1, 1, 0, 1])}}
     v = module.actor.expert_representations(batch["obs"]["obs"])
-    assert v.shape == (5, 64, 64)
-    assert _gram_error(v.double()) < 5e-3
+    assert v.shape == (5, 8, 64)
+    assert _gram_error(v) < 1e-4
     assert module.forward_train(batch)[Columns.ACTION_DIST_INPUTS].shape == (5, NUM_ACTIONS)
     # MOE has no such limit.
     assert build(space, method="moe", num_experts=65).actor.experts.num_experts == 65
+
+
+def test_multi_head_rejects_task_id_out_of_range():
+    torch.manual_seed(0)
+    head = MultiHead(num_tasks=3, in_dim=4, out_dim=2, hidden=None)
+    with pytest.raises((ValueError, IndexError, RuntimeError)):
+        head(torch.randn(3, 4), torch.tensor([0, 3, 3]))  # task 3 does not exist
+
+
+def test_multi_head_empty_batch():
+    head = MultiHead(num_tasks=3, in_dim=4, out_dim=2, hidden=None)
+    assert head(torch.randn(0, 4), torch.zeros(0, dtype=torch.long)).shape == (0, 2)

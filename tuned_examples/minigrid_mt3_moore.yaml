@@ -18,3 +18,4 @@ minigrid-mt3-moore:
     evaluation_num_env_runners: 1
     evaluation_parallel_to_training: true
     restart_failed_env_runners: true
+    learner_num_threads: 2   # torch threads of the learner (Tune starts trials with 1)

@@ -11,7 +11,7 @@ distribution. Episodes are returned exactly as SingleAgentEnvRunner returns them
 
 from __future__ import annotations
 
-import time
+import contextlib
 
 import numpy as np
 import torch
@@ -21,6 +21,18 @@ from ray.rllib.utils.annotations import override
 from ray.rllib.utils.metrics import WEIGHTS_SEQ_NO
 
 from rllib_moore.envs.multitask import OBS, TASK_ID
+
+
+@contextlib.contextmanager
+def single_threaded():
+    """Torch on one thread: forwards of a few rows gain nothing from more, and PyTorch's
+    native small-batch convolution slows down ~40x with two (measured on this machine)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
 
 
 class MultiTaskEnvRunner(SingleAgentEnvRunner):
@@ -33,6 +45,11 @@ class MultiTaskEnvRunner(SingleAgentEnvRunner):
                 num_timesteps=num_timesteps, num_episodes=num_episodes, explore=explore,
                 random_actions=random_actions, force_reset=force_reset,
             )
+        with single_threaded():
+            return self._sample_pinned(num_timesteps, force_reset)
+
+    def _sample_pinned(self, num_timesteps: int, force_reset: bool) -> list:
+        """Steps every pinned sub-env until num_timesteps env steps are taken."""
         envs = self.env.unwrapped.envs  # the pinned sub-envs of our SyncVectorEnv
         if force_reset or self._needs_initial_reset or getattr(self, "_obs", None) is None:
             self._reset_sub_envs(envs)

@@ -21,6 +21,7 @@ from ray.rllib.utils.metrics.metrics_logger import MetricsLogger
 
 from rllib_moore.envs.multitask import OBS, TASK_ID, TaskSet, get_task_set
 from rllib_moore.algorithms.callbacks import PER_TASK
+from rllib_moore.algorithms.env_runner import single_threaded
 
 
 class PerTaskEvaluator:
@@ -44,10 +45,16 @@ class PerTaskEvaluator:
         obs = [env.reset(seed=s)[0] for env, s in zip(self.envs, seeds)]
         returns = np.zeros(n)
         success = np.zeros(n, dtype=bool)
-        reports_success = False
         active = np.ones(n, dtype=bool)
-        steps = 0
         device = next(module.parameters()).device
+        with single_threaded():
+            steps, reports_success = self._run_episodes(module, obs, returns, success, active, device)
+        return {"task": self.tasks, "return": returns, "success": success, "steps": steps,
+                "reports_success": reports_success}
+
+    def _run_episodes(self, module, obs, returns, success, active, device) -> tuple[int, bool]:
+        """Steps the still-running envs with one batched forward until all are done."""
+        steps, reports_success = 0, False
         while active.any():
             idx = np.flatnonzero(active)
             actions = self._actions(module, [obs[i] for i in idx], device)
@@ -59,8 +66,7 @@ class PerTaskEvaluator:
                     success[i] |= bool(info["success"])
                 active[i] = not (terminated or truncated)
             steps += len(idx)
-        return {"task": self.tasks, "return": returns, "success": success, "steps": steps,
-                "reports_success": reports_success}
+        return steps, reports_success
 
     @torch.no_grad()
     def _actions(self, module, obs: list[dict], device) -> np.ndarray:

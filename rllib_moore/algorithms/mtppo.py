@@ -56,6 +56,9 @@ class MTPPOConfig(PPOConfig):
         self.critic_lr = 1e-3
         self.critic_num_epochs = 1
         self.eval_episodes_per_task = 16
+        # Torch threads of the learner's process (None: leave torch's setting). Tune gives a
+        # trial's process OMP_NUM_THREADS=1; the tuned examples ask for the machine's cores.
+        self.learner_num_threads = None
         # Sampling: one sub-env per task, in the driver unless env runners are asked for.
         self.num_env_runners = 0
         self.gym_env_vectorize_mode = "vector_entry_point"
@@ -147,6 +150,8 @@ class MTPPOTorchLearner(PPOTorchLearner):
     @override(PPOTorchLearner)
     def build(self) -> None:
         super().build()
+        if self.config.learner_num_threads:
+            torch.set_num_threads(self.config.learner_num_threads)
         if self._learner_connector is not None:
             self._learner_connector.remove("GeneralAdvantageEstimation")
             self._learner_connector.append(TaskNormalizedGAE(gamma=self.config.gamma, lambda_=self.config.lambda_))

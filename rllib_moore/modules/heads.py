@@ -28,8 +28,15 @@ class MultiHead(nn.Module):
 
     def forward(self, v: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
         """v [B, d], task_id [B] -> [B, out]."""
-        order = torch.argsort(task_id, stable=True)
         counts = torch.bincount(task_id, minlength=len(self.heads)).tolist()
+        if len(counts) > len(self.heads):
+            raise ValueError(
+                f"task id {len(counts) - 1} has no head ({len(self.heads)} heads); "
+                f"use a module built for this task set"
+            )
+        if not task_id.numel():
+            return v.new_empty(0, self.out_dim)
+        order = torch.argsort(task_id, stable=True)
         groups = torch.split(v[order], counts)
         outs = [head(g) for head, g, n in zip(self.heads, groups, counts) if n]
         out = v.new_empty(v.shape[0], self.out_dim)

@@ -40,7 +40,7 @@ class NetworkConfig:
             raise ValueError(unknown_name_message("method", cfg.method, list(METHODS)))
         if cfg.heads not in HEAD_KINDS:
             raise ValueError(unknown_name_message("heads", cfg.heads, list(HEAD_KINDS)))
-        if not isinstance(cfg.num_experts, int) or cfg.num_experts < 1:
+        if not isinstance(cfg.num_experts, int) or isinstance(cfg.num_experts, bool) or cfg.num_experts < 1:
             raise ValueError(f"num_experts={cfg.num_experts!r} is invalid; set num_experts to an integer >= 1")
         if cfg.task_encoder_init not in ("default", "xavier"):
             raise ValueError(
@@ -54,17 +54,22 @@ class NetworkConfig:
         return 1 if self.method in SINGLE_EXPERT_METHODS else self.num_experts
 
 
+def check_num_experts(cfg: NetworkConfig, representation_size: int) -> None:
+    """MOORE needs k <= d: Gram-Schmidt makes at most d orthonormal vectors in R^d."""
+    if cfg.method == "moore" and cfg.k > representation_size:
+        raise ValueError(
+            f"num_experts={cfg.k} is larger than the representation size {representation_size}: "
+            f"Gram-Schmidt cannot make more orthonormal vectors than dimensions; "
+            f"use num_experts <= {representation_size}"
+        )
+
+
 class MooreNetwork(nn.Module):
     """pi(s, c) = f_theta(tanh(GS(h_phi(s))^T w_c)); also the critic, with out_dim 1."""
 
     def __init__(self, experts: nn.Module, num_tasks: int, out_dim: int, cfg: NetworkConfig):
         super().__init__()
-        if cfg.method == "moore" and cfg.k > experts.out_dim:
-            raise ValueError(
-                f"num_experts={cfg.k} is larger than the representation size {experts.out_dim}: "
-                f"Gram-Schmidt cannot make more orthonormal vectors than dimensions; "
-                f"use num_experts <= {experts.out_dim}"
-            )
+        check_num_experts(cfg, experts.out_dim)
         self.cfg = cfg
         self.experts = experts
         self.orthogonalise = cfg.method == "moore"

@@ -7,12 +7,13 @@ from typing import Any
 import gymnasium as gym
 import torch
 from ray.rllib.core.columns import Columns
-from ray.rllib.core.rl_module.apis.value_function_api import ValueFunctionAPI
+from ray.rllib.core.rl_module.apis import InferenceOnlyAPI, ValueFunctionAPI
 from ray.rllib.core.rl_module.torch.torch_rl_module import TorchRLModule
+from ray.rllib.utils.annotations import override
 
 from rllib_moore.envs.multitask import OBS, TASK_ID
 from rllib_moore.modules.experts import ConvExperts, MLPExperts
-from rllib_moore.modules.network import MooreNetwork, NetworkConfig
+from rllib_moore.modules.network import MooreNetwork, NetworkConfig, check_num_experts
 
 
 def build_experts(obs_space: gym.spaces.Box, k: int) -> torch.nn.Module:
@@ -34,12 +35,13 @@ def check_multitask_space(space: gym.Space) -> tuple[gym.spaces.Box, int]:
     return space[OBS], int(space[TASK_ID].n)
 
 
-class MoorePPOTorchRLModule(TorchRLModule, ValueFunctionAPI):
+class MoorePPOTorchRLModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
     """Actor: logits of pi(a | s, c). Critic: V(s, c). Env runners build the actor only."""
 
     def setup(self):
         obs_space, num_tasks = check_multitask_space(self.observation_space)
         cfg = NetworkConfig.from_model_config(self.model_config)
+        check_num_experts(cfg, build_experts(obs_space, 1).out_dim)
         self.num_tasks = num_tasks
         self.actor = MooreNetwork(build_experts(obs_space, cfg.k), num_tasks, self.action_space.n, cfg)
         if not self.inference_only:
@@ -54,5 +56,6 @@ class MoorePPOTorchRLModule(TorchRLModule, ValueFunctionAPI):
         obs = batch[Columns.OBS]
         return self.critic(obs[OBS], obs[TASK_ID].long()).squeeze(-1)
 
+    @override(InferenceOnlyAPI)
     def get_non_inference_attributes(self) -> list[str]:
         return ["critic"]

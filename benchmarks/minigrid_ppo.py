@@ -1,0 +1,104 @@
+"""Runs one seed of a MiniGrid tuned example and writes JSON: wall-clock, env steps per second,
+and the evaluation return (mean and per task) at every iteration.
+
+    python benchmarks/minigrid_ppo.py --file tuned_examples/minigrid_mt3_moore.yaml --seed 0 \
+        --out benchmarks/results/mt3_moore_seed0.json
+
+The JSON is rewritten after every iteration, so a cut run keeps what it measured.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--file", default="tuned_examples/minigrid_mt3_moore.yaml")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--iterations", type=int, default=None, help="default: the file's stop")
+    parser.add_argument("--local-mode", action="store_true", help="evaluation in the driver, after training")
+    parser.add_argument("--num-cpus", type=int, default=2)
+    parser.add_argument("--learner-threads", type=int, default=None, help="override the file's learner_num_threads")
+    parser.add_argument("--out", required=True)
+    args = parser.parse_args()
+
+    import ray
+    import torch
+
+    from rllib_moore.algorithms import ALGORITHMS
+    from rllib_moore.cli import load_experiments, trial_param_space
+    from rllib_moore.envs import register_envs
+
+    (name, spec), = load_experiments(args.file).items()
+    cli_args = argparse.Namespace(local_mode=args.local_mode, ray_num_gpus=None)
+    config = ALGORITHMS[spec["run"]].get_default_config().update_from_dict(trial_param_space(None, spec, cli_args))
+    config.debugging(seed=args.seed)
+    if args.learner_threads:
+        config.learner_num_threads = args.learner_threads
+    iterations = args.iterations or spec.get("stop", {}).get("training_iteration", 100)
+
+    ray.init(num_cpus=args.num_cpus, include_dashboard=False, log_to_driver=False)
+    register_envs()
+    algo = config.build_algo()
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    record = {
+        "experiment": name, "file": args.file, "seed": args.seed, "iterations_planned": iterations,
+        "machine": {"cpus": args.num_cpus, "processor": platform.processor() or platform.machine(),
+                    "torch": torch.__version__},
+        "model_config": dict(config.model_config), "local_mode": args.local_mode,
+        "learner_num_threads": config.learner_num_threads, "iterations": [],
+    }
+    start = time.perf_counter()
+    eval_steps = 0
+    for _ in range(iterations):
+        result = algo.train()
+        ev = result["evaluation"]["env_runners"]
+        eval_steps += int(ev["num_env_steps_sampled"])
+        record["iterations"].append({
+            "iteration": result["training_iteration"],
+            "wall_s": time.perf_counter() - start,
+            "time_this_iter_s": result["time_this_iter_s"],
+            "env_steps": int(result["num_env_steps_sampled_lifetime"]),
+            "eval_env_steps": int(ev["num_env_steps_sampled"]),
+            "eval_return_mean": ev["episode_return_mean"],
+            "eval_return_per_task": {k: v["episode_return_mean"] for k, v in ev["per_task"].items()},
+            "timers_s": {k: v for k, v in result["timers"].items() if isinstance(v, float)},
+        })
+        record["summary"] = summarise(record["iterations"], eval_steps)
+        out.write_text(json.dumps(record, indent=1))
+        last = record["iterations"][-1]
+        print(f"it {last['iteration']} {last['env_steps']} steps eval {last['eval_return_mean']:.3f} "
+              f"{last['time_this_iter_s']:.1f} s (total {last['wall_s']:.0f} s)", flush=True)
+    algo.stop()
+    ray.shutdown()
+
+
+def summarise(its: list[dict], eval_steps: int) -> dict:
+    """Wall-clock, steps per second, and the learning figures of the issue."""
+    wall = its[-1]["wall_s"]
+    steps = its[-1]["env_steps"]
+    at_450k = min(its, key=lambda r: abs(r["env_steps"] - 450_000))
+    return {
+        "wall_s": wall,
+        "iterations_done": len(its),
+        "median_iteration_s": float(np.median([r["time_this_iter_s"] for r in its])),
+        "train_env_steps": steps,
+        "eval_env_steps": eval_steps,
+        "train_env_steps_per_s": steps / wall,
+        "all_env_steps_per_s": (steps + eval_steps) / wall,
+        "eval_return_at_450k": {"env_steps": at_450k["env_steps"], "mean": at_450k["eval_return_mean"],
+                                "per_task": at_450k["eval_return_per_task"]},
+        "eval_return_last10_mean": float(np.mean([r["eval_return_mean"] for r in its[-10:]])),
+    }
+
+
+if __name__ == "__main__":
+    main()
