@@ -103,3 +103,31 @@ def test_batch_sizes_follow_the_task_count():
     assert cfg.train_batch_size_per_learner == 3 * 64
     assert cfg.minibatch_size == 3 * 32
     assert cfg.num_envs_per_env_runner == 3
+
+
+def test_same_seed_same_first_iteration():
+    """Sampling in the driver, the same seed gives the same losses and returns."""
+    results = []
+    for _ in range(2):
+        algo = small_config().build_algo()
+        try:
+            results.append(algo.train())
+        finally:
+            algo.stop()
+    a, b = (r["learners"]["default_policy"] for r in results)
+    for key in ("policy_loss", "vf_loss", "entropy"):
+        assert a[key] == b[key], key
+    assert results[0]["env_runners"].get("episode_return_mean") == results[1]["env_runners"].get("episode_return_mean")
+    assert results[0]["evaluation"]["env_runners"]["per_task"] == results[1]["evaluation"]["env_runners"]["per_task"]
+    other = small_config().debugging(seed=1).build_algo()
+    try:
+        c = other.train()["learners"]["default_policy"]
+    finally:
+        other.stop()
+    assert c["policy_loss"] != a["policy_loss"]
+
+
+def test_unbalanced_sub_env_count_is_an_error():
+    cfg = small_config().env_runners(num_envs_per_env_runner=4)
+    with pytest.raises(ValueError, match="multiple of 3"):
+        cfg.validate()

@@ -106,8 +106,13 @@ class MTPPOConfig(PPOConfig):
         if self.env is not None and not self.in_evaluation:
             n = self.num_tasks
             runners = max(1, self.num_env_runners)
-            if self.num_envs_per_env_runner % n:
+            if self.num_envs_per_env_runner == 1:  # RLlib's default: one sub-env per task
                 self.num_envs_per_env_runner = n
+            elif self.num_envs_per_env_runner % n:
+                raise ValueError(
+                    f"num_envs_per_env_runner={self.num_envs_per_env_runner} cannot give {n} tasks "
+                    f"equal samples; use a multiple of {n}"
+                )
             self.train_batch_size_per_learner = self.steps_per_task * n // max(1, self.num_learners)
             self.minibatch_size = self.minibatch_size_per_task * n // max(1, self.num_learners)
             self.rollout_fragment_length = self.steps_per_task * n // (
