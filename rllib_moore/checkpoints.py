@@ -21,9 +21,9 @@ class CheckpointPolicy:
 
     @property
     def task_set(self):
-        from rllib_moore.envs.multitask import get_task_set
+        from rllib_moore.envs.multitask import task_set_of
 
-        return get_task_set(self.config.env, self.config.env_config.get("tasks"))
+        return task_set_of(self.config)
 
     def evaluate(self, episodes_per_task: int = 16, seed: int = 0) -> dict:
         """The paper's evaluation of this policy: per-task results and their mean."""

@@ -73,7 +73,7 @@ def check_experiment(name: str, spec: Any) -> None:
         try:
             if not tasks and env not in TASK_SET_BUILDERS:
                 raise ValueError(unknown_name_message("env", env, list(TASK_SET_BUILDERS)))
-            task_set = get_task_set(env, tasks)
+            task_set = get_task_set(env, tasks, seed=(variant.get("env_config") or {}).get("benchmark_seed", 0))
             check_model_config(variant.get("model_config") or {}, task_set)
             ALGORITHMS[spec["run"]].get_default_config().update_from_dict(variant)
         except (ValueError, TypeError, AttributeError) as e:

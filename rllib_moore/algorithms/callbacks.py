@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from ray.rllib.callbacks.callbacks import RLlibCallback
 
-from rllib_moore.envs.multitask import TASK_ID, get_task_set
+from rllib_moore.envs.multitask import TASK_ID, task_set_of
 
 PER_TASK = "per_task"
 
@@ -21,7 +21,7 @@ class PerTaskMetricsCallback(RLlibCallback):
             return
         if self._task_names is None:
             cfg = env_runner.config
-            self._task_names = get_task_set(cfg.env, cfg.env_config.get("tasks")).task_names
+            self._task_names = task_set_of(cfg).task_names
         name = self._task_names[int(episode.get_observations(0)[TASK_ID])]
         metrics_logger.log_value((PER_TASK, name, "episode_return_mean"), episode.get_return(), window=20)
         infos = episode.get_infos()

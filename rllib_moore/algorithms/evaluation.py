@@ -19,7 +19,7 @@ from ray.rllib.core.distribution.torch.torch_distribution import TorchCategorica
 from ray.rllib.utils.metrics import ENV_RUNNER_RESULTS, EVALUATION_RESULTS
 from ray.rllib.utils.metrics.metrics_logger import MetricsLogger
 
-from rllib_moore.envs.multitask import OBS, TASK_ID, TaskSet, get_task_set
+from rllib_moore.envs.multitask import OBS, TASK_ID, TaskSet, task_set_of
 from rllib_moore.algorithms.callbacks import PER_TASK
 from rllib_moore.algorithms.env_runner import single_threaded
 
@@ -111,7 +111,7 @@ def _run_on_env_runner(env_runner, num_runners: int) -> dict:
     evaluator = getattr(env_runner, "_per_task_evaluator", None)
     if evaluator is None:
         cfg = env_runner.config
-        task_set = get_task_set(cfg.env, cfg.env_config.get("tasks"))
+        task_set = task_set_of(cfg)
         n_slots = task_set.num_tasks * cfg.eval_episodes_per_task
         index = max(0, env_runner.worker_index - 1) if num_runners > 1 else 0
         slots = list(range(index, n_slots, num_runners))
@@ -136,7 +136,7 @@ def evaluate_per_task(algorithm, eval_env_runner_group=None):
         runner = getattr(algorithm, "eval_env_runner", None) or algorithm.env_runner
         parts = [_run_on_env_runner(runner, 1)]
     cfg = algorithm.config
-    results = summarise(parts, get_task_set(cfg.env, cfg.env_config.get("tasks")).task_names)
+    results = summarise(parts, task_set_of(cfg).task_names)
     logger = MetricsLogger()
     log_nested(logger, (), results)
     algorithm.metrics.aggregate([logger.reduce()], key=(EVALUATION_RESULTS, ENV_RUNNER_RESULTS))

@@ -29,7 +29,7 @@ from ray.rllib.utils.annotations import override
 from rllib_moore.algorithms.callbacks import PerTaskMetricsCallback
 from rllib_moore.algorithms.env_runner import MultiTaskEnvRunner
 from rllib_moore.algorithms.evaluation import evaluate_per_task
-from rllib_moore.envs.multitask import OBS, TASK_ID, get_task_set
+from rllib_moore.envs.multitask import OBS, TASK_ID, task_set_of
 from rllib_moore.modules.ppo_module import MoorePPOTorchRLModule
 
 
@@ -98,7 +98,7 @@ class MTPPOConfig(PPOConfig):
 
     @property
     def num_tasks(self) -> int:
-        return get_task_set(self.env, self.env_config.get("tasks")).num_tasks
+        return task_set_of(self).num_tasks
 
     @override(PPOConfig)
     def validate(self) -> None:

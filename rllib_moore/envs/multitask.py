@@ -7,6 +7,7 @@ Observation convention, shared by MiniGrid and MetaWorld:
 from __future__ import annotations
 
 import difflib
+import functools
 from dataclasses import dataclass
 from typing import Callable
 
@@ -77,20 +78,44 @@ def _minigrid_task_set(name: str, task_ids: list[str]) -> TaskSet:
     return TaskSet(name, tuple(task_ids), make_minigrid_task)
 
 
-# Registered task sets: env name -> builder. MetaWorld adds its own (issue 3).
-TASK_SET_BUILDERS: dict[str, Callable[[], TaskSet]] = {
-    f"minigrid/{name}": (lambda name=name, ids=ids: _minigrid_task_set(f"minigrid/{name}", ids))
-    for name, ids in MINIGRID_TASK_SETS.items()
+def _metaworld_task_set(name: str, benchmark_name: str, seed: int) -> TaskSet:
+    from rllib_moore.envs.metaworld import benchmark_env_names, make_metaworld_task
+
+    return TaskSet(name, benchmark_env_names(benchmark_name), lambda t: make_metaworld_task(benchmark_name, seed, t))
+
+
+# Registered task sets: env name -> builder(seed). The seed fixes Meta-World's variations.
+TASK_SET_BUILDERS: dict[str, Callable[[int], TaskSet]] = {
+    **{
+        f"minigrid/{name}": (lambda seed, name=name, ids=ids: _minigrid_task_set(f"minigrid/{name}", ids))
+        for name, ids in MINIGRID_TASK_SETS.items()
+    },
+    **{
+        f"metaworld/{name}-rand": (lambda seed, name=name: _metaworld_task_set(f"metaworld/{name}-rand", name, seed))
+        for name in ("MT10", "MT50")
+    },
 }
 
 
-def get_task_set(env: str | dict, tasks: list[str] | None = None) -> TaskSet:
+def get_task_set(env: str, tasks: list[str] | None = None, *, seed: int = 0) -> TaskSet:
     """The TaskSet of a registered name, or of a user-given list of gymnasium ids (`tasks`)."""
+    return _cached_task_set(env, tuple(tasks) if tasks else None, seed)
+
+
+@functools.lru_cache(maxsize=32)
+def _cached_task_set(env: str, tasks: tuple[str, ...] | None, seed: int) -> TaskSet:
     if tasks:
         return _custom_task_set(env, list(tasks))
     if env not in TASK_SET_BUILDERS:
         raise ValueError(unknown_name_message("env", env, list(TASK_SET_BUILDERS)))
-    return TASK_SET_BUILDERS[env]()
+    return TASK_SET_BUILDERS[env](seed)
+
+
+def task_set_of(config) -> TaskSet:
+    """The TaskSet an AlgorithmConfig (or a dict with env / env_config) trains on."""
+    env = config["env"] if isinstance(config, dict) else config.env
+    env_config = (config.get("env_config") if isinstance(config, dict) else config.env_config) or {}
+    return get_task_set(env, env_config.get("tasks"), seed=env_config.get("benchmark_seed", 0))
 
 
 def _custom_task_set(name: str, tasks: list[str]) -> TaskSet:
@@ -134,7 +159,7 @@ def make_multitask_env(config: dict, task_set_name: str) -> gym.Env:
     RLlib calls it with `num_envs` in the config (gym_env_vectorize_mode=
     "vector_entry_point"); without `num_envs` it builds the single env of `task_index`.
     """
-    task_set = get_task_set(task_set_name, config.get("tasks"))
+    task_set = get_task_set(task_set_name, config.get("tasks"), seed=config.get("benchmark_seed", 0))
     if "num_envs" not in config:
         return task_set.make(int(config.get("task_index", 0)))
     return gym.vector.SyncVectorEnv(

@@ -17,7 +17,7 @@ class MultiHead(nn.Module):
 
     Samples are grouped by task (one argsort), each group goes through its task's head,
     and the results are put back in order. benchmarks/heads.py measures this against one
-    batched einsum over all heads: grouping is 2-4x faster at training batch sizes,
+    batched einsum over all heads: grouping is faster at training batch sizes,
     because the batched form computes every head for every sample.
     """
 
