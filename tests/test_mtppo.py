@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import ray
+import ray.tune
 import torch
 
 from rllib_moore.algorithms import MTPPOConfig
 from rllib_moore.algorithms.mtppo import standardize_per_task
-from rllib_moore.envs import TASK_ID, register_envs
+from rllib_moore.envs import TASK_ID, make_multitask_env, register_envs
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -78,6 +80,7 @@ def test_one_iteration_updates_actor_and_critic():
         learner = result["learners"]["default_policy"]
         for key in ("policy_loss", "vf_loss", "entropy"):
             assert np.isfinite(learner[key])
+        assert result["learners"]["__all_modules__"]["num_nonfinite_updates"] == 0
         assert any(not torch.equal(a, b) for a, b in zip(actor, _params(algo, "actor")))
         assert any(not torch.equal(a, b) for a, b in zip(critic, _params(algo, "critic")))
         ev = result["evaluation"]["env_runners"]
@@ -131,3 +134,59 @@ def test_unbalanced_sub_env_count_is_an_error():
     cfg = small_config().env_runners(num_envs_per_env_runner=4)
     with pytest.raises(ValueError, match="multiple of 3"):
         cfg.validate()
+
+
+class NaNRewardEnv(gym.Env):
+    """A real env whose rewards turn NaN after a few steps: a fault in the data."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
+    action_space = gym.spaces.Discrete(2)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return self.observation_space.sample(), {}
+
+    def step(self, action):
+        self.t += 1
+        reward = float("nan") if self.t > 3 else 0.0
+        return self.observation_space.sample(), reward, False, self.t >= 10, {}
+
+
+def nan_config(max_in_a_row: int) -> MTPPOConfig:
+    gym.register("RllibMooreTest/NaNReward-v0", entry_point=NaNRewardEnv)
+    cfg = (
+        MTPPOConfig()
+        .environment("nan-test", env_config={"tasks": ["RllibMooreTest/NaNReward-v0", "RllibMooreTest/NaNReward-v0"]})
+        .rl_module(model_config={"method": "moore", "num_experts": 2, "head_hidden": 16})
+        .multitask(steps_per_task=20, minibatch_size_per_task=10, eval_episodes_per_task=1)
+        .training(num_epochs=1)
+        .debugging(seed=0)
+    )
+    cfg.max_consecutive_nonfinite_updates = max_in_a_row
+    return cfg
+
+
+def test_nonfinite_updates_are_skipped_and_counted():
+    ray.tune.register_env("nan-test", lambda c: make_multitask_env(c, "nan-test"))
+    algo = nan_config(max_in_a_row=0).build_algo()
+    try:
+        before = _params(algo, "actor") + _params(algo, "critic")
+        result = algo.train()
+        after = _params(algo, "actor") + _params(algo, "critic")
+        assert all(torch.equal(a, b) for a, b in zip(before, after))  # NaN never reached the weights
+        assert all(torch.isfinite(p).all() for p in after)
+        # every minibatch holds NaN rewards: every update of the iteration was skipped
+        assert result["learners"]["__all_modules__"]["num_nonfinite_updates"] >= 2
+    finally:
+        algo.stop()
+
+
+def test_too_many_nonfinite_updates_stop_the_run():
+    ray.tune.register_env("nan-test", lambda c: make_multitask_env(c, "nan-test"))
+    algo = nan_config(max_in_a_row=2).build_algo()
+    try:
+        with pytest.raises(RuntimeError, match="2 updates in a row had a non-finite loss"):
+            algo.train()
+    finally:
+        algo.stop()

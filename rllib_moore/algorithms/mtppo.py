@@ -13,6 +13,7 @@ What differs from RLlib's PPO, and why (REFERENCE.md, the authors' settings):
 
 from __future__ import annotations
 
+import logging
 import math
 from typing import Any
 
@@ -21,6 +22,7 @@ import torch
 from ray.rllib.algorithms.ppo import PPO, PPOConfig
 from ray.rllib.algorithms.ppo.torch.ppo_torch_learner import PPOTorchLearner
 from ray.rllib.connectors.learner import GeneralAdvantageEstimation
+from ray.rllib.core import ALL_MODULES
 from ray.rllib.core.columns import Columns
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 from ray.rllib.evaluation.postprocessing import Postprocessing
@@ -31,6 +33,10 @@ from rllib_moore.algorithms.env_runner import MultiTaskEnvRunner
 from rllib_moore.algorithms.evaluation import evaluate_per_task
 from rllib_moore.envs.multitask import OBS, TASK_ID, task_set_of
 from rllib_moore.modules.ppo_module import MoorePPOTorchRLModule
+
+
+logger = logging.getLogger(__name__)
+NUM_NONFINITE_UPDATES = "num_nonfinite_updates"
 
 
 class MTPPOConfig(PPOConfig):
@@ -59,6 +65,9 @@ class MTPPOConfig(PPOConfig):
         # Torch threads of the learner's process (None: leave torch's setting). Tune gives a
         # trial's process OMP_NUM_THREADS=1; the tuned examples ask for the machine's cores.
         self.learner_num_threads = None
+        # Updates with a non-finite loss or gradient are skipped and counted (learners/
+        # __all_modules__/num_nonfinite_updates); this many in a row stop the run (0: never).
+        self.max_consecutive_nonfinite_updates = 20
         # Sampling: one sub-env per task, in the driver unless env runners are asked for.
         self.num_env_runners = 0
         self.gym_env_vectorize_mode = "vector_entry_point"
@@ -221,7 +230,35 @@ class MTPPOTorchLearner(PPOTorchLearner):
     def compute_gradients(self, loss_per_module, **kwargs):
         grads = super().compute_gradients(loss_per_module, **kwargs)
         # Parameters without gradient this step (the critic after its epochs) are left out.
-        return {pid: g for pid, g in grads.items() if g is not None}
+        grads = {pid: g for pid, g in grads.items() if g is not None}
+        return grads if self._all_finite(loss_per_module, grads) else self._skip_update()
+
+    def _all_finite(self, loss_per_module, grads) -> bool:
+        """One check (one device sync) over the losses and every gradient."""
+        flags = [torch.isfinite(loss).all() for loss in loss_per_module.values()]
+        flags += [torch.isfinite(g).all() for g in grads.values()]
+        finite = bool(torch.stack(flags).all()) if flags else True
+        if finite:
+            self._consecutive_nonfinite = 0
+            self.metrics.log_value((ALL_MODULES, NUM_NONFINITE_UPDATES), 0, reduce="lifetime_sum")
+        return finite
+
+    def _skip_update(self) -> dict:
+        """Drops a non-finite update: no gradient reaches the optimisers (Adam skips params
+        without .grad), the skip is counted, and too many in a row stop the run."""
+        for param in self._params.values():
+            param.grad = None
+        self._consecutive_nonfinite = getattr(self, "_consecutive_nonfinite", 0) + 1
+        self.metrics.log_value((ALL_MODULES, NUM_NONFINITE_UPDATES), 1, reduce="lifetime_sum")
+        logger.warning("skipped an update with a non-finite loss or gradient (%d in a row)", self._consecutive_nonfinite)
+        limit = self.config.max_consecutive_nonfinite_updates
+        if limit and self._consecutive_nonfinite >= limit:
+            raise RuntimeError(
+                f"{self._consecutive_nonfinite} updates in a row had a non-finite loss or gradient; "
+                f"stopped before NaN reaches the weights. Check the rewards and observations for "
+                f"NaN/inf or lower the learning rate (max_consecutive_nonfinite_updates={limit})"
+            )
+        return {}
 
 
 class MTPPO(PPO):
