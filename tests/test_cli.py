@@ -66,6 +66,17 @@ def test_existing_results_are_not_overwritten(trained):
     assert sorted(p.name for p in results.rglob("*")) == before
 
 
+def test_resume_a_finished_experiment_reruns_nothing(trained):
+    results = trained["work"] / "results"
+    trials = sorted(p.name for p in (results / "minigrid-mt3-moore").iterdir() if p.is_dir())
+    result_file = trained["checkpoint"].parent / "result.json"
+    lines_before = result_file.read_text().count("\n")
+    out = rllib("train", "file", str(MT3), "--local-mode", "--resume", "--storage-path", str(results), cwd=trained["work"])
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert sorted(p.name for p in (results / "minigrid-mt3-moore").iterdir() if p.is_dir()) == trials
+    assert result_file.read_text().count("\n") == lines_before  # the finished trial did not run again
+
+
 BAD_YAML = {
     "missing.yaml": (None, "does not exist"),
     "syntax.yaml": ("exp:\n  run: MTPPO\n  env: [minigrid/MT3\n", "is not valid YAML"),

@@ -9,7 +9,7 @@ import ray
 import ray.tune
 import torch
 
-from rllib_moore.algorithms import MTPPOConfig
+from rllib_moore.algorithms import MTPPO, MTPPOConfig
 from rllib_moore.algorithms.mtppo import standardize_per_task
 from rllib_moore.envs import TASK_ID, make_multitask_env, register_envs
 
@@ -190,3 +190,31 @@ def test_too_many_nonfinite_updates_stop_the_run():
             algo.train()
     finally:
         algo.stop()
+
+
+def test_checkpoint_restores_counters_weights_and_optimisers(tmp_path):
+    algo = small_config().build_algo()
+    try:
+        algo.train()
+        result = algo.train()
+        path = algo.save_to_path(str(tmp_path / "ckpt"))
+        learner = algo.learner_group._learner
+        weights = {k: v.clone() for k, v in learner.module["default_policy"].state_dict().items()}
+        optim = learner.get_optimizer("default_policy", "actor").state_dict()
+    finally:
+        algo.stop()
+    restored = MTPPO.from_checkpoint(path)
+    try:
+        assert restored.iteration == 2
+        assert restored.metrics.peek(("env_runners", "num_env_steps_sampled_lifetime")) == \
+            result["num_env_steps_sampled_lifetime"]
+        learner = restored.learner_group._learner
+        for k, v in learner.module["default_policy"].state_dict().items():
+            assert torch.equal(v, weights[k]), k
+        restored_optim = learner.get_optimizer("default_policy", "actor").state_dict()
+        for pid, state in optim["state"].items():
+            assert torch.equal(restored_optim["state"][pid]["exp_avg"], state["exp_avg"])
+            assert float(restored_optim["state"][pid]["step"]) == float(state["step"])
+        assert restored.train()["training_iteration"] == 3
+    finally:
+        restored.stop()
