@@ -2,15 +2,8 @@
 
 from __future__ import annotations
 
-import warnings
-
 import torch
 from torch import nn
-
-# Below this batch size (sampling: one row per sub-env) PyTorch's native convolution runs
-# ~1.8x faster than oneDNN's on one CPU thread (and ~40x slower on two); above it oneDNN wins.
-NATIVE_CONV_MAX_BATCH = 32
-warnings.filterwarnings("ignore", message="TF32 acceleration on top of oneDNN")
 
 
 class ConvExperts(nn.Module):
@@ -37,11 +30,7 @@ class ConvExperts(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         """obs [B, 3, 7, 7] -> expert outputs [B, k, 1024]."""
-        if obs.shape[0] <= NATIVE_CONV_MAX_BATCH and torch.get_num_threads() == 1 and not obs.is_cuda:
-            with torch.backends.mkldnn.flags(enabled=False):
-                h = self.net(obs)  # [B, 64k, 4, 4]
-        else:
-            h = self.net(obs)
+        h = self.net(obs)  # [B, 64k, 4, 4]
         return h.reshape(h.shape[0], self.num_experts, self.out_dim)
 
 
