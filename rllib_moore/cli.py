@@ -75,7 +75,11 @@ def check_experiment(name: str, spec: Any) -> None:
                 raise ValueError(unknown_name_message("env", env, list(TASK_SET_BUILDERS)))
             task_set = get_task_set(env, tasks, seed=(variant.get("env_config") or {}).get("benchmark_seed", 0))
             check_model_config(variant.get("model_config") or {}, task_set)
-            ALGORITHMS[spec["run"]].get_default_config().update_from_dict(variant)
+            default = ALGORITHMS[spec["run"]].get_default_config()
+            for key in variant:
+                if key not in ("model_config", "env") and not hasattr(default, key):
+                    raise ValueError(unknown_name_message("config key", key, sorted(k for k in vars(default) if not k.startswith("_"))))
+            default.update_from_dict(variant)
         except (ValueError, TypeError, AttributeError) as e:
             raise UsageError(f"experiment '{name}': {e}")
     stop = spec.get("stop", {})

@@ -94,6 +94,8 @@ BAD_YAML = {
                    "unknown heads 'double'"),
     "too_many_experts.yaml": ("exp:\n  run: MTPPO\n  env: minigrid/MT3\n  config:\n    model_config: {num_experts: 1025}\n",
                               "Gram-Schmidt cannot make more orthonormal vectors than dimensions"),
+    "typo.yaml": ("exp:\n  run: MTPPO\n  env: minigrid/MT3\n  config:\n    stesp_per_task: 10\n",
+                  "unknown config key 'stesp_per_task'; did you mean 'steps_per_task'"),
     "norun.yaml": ("exp:\n  env: minigrid/MT3\n", "has no 'run'"),
     "notamapping.yaml": ("- a\n- b\n", "must map experiment names"),
 }

@@ -25,8 +25,8 @@ from rllib_moore.envs.multitask import OBS, TASK_ID
 
 @contextlib.contextmanager
 def single_threaded():
-    """Torch on one thread: forwards of a few rows gain nothing from more, and PyTorch's
-    native small-batch convolution slows down ~40x with two (measured on this machine)."""
+    """Torch on one thread while stepping envs: a forward of a few rows gains nothing from
+    more threads, and the learner's threads stay as they were."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:

@@ -17,7 +17,6 @@ import logging
 import math
 from typing import Any
 
-import numpy as np
 import torch
 from ray.rllib.algorithms.ppo import PPO, PPOConfig
 from ray.rllib.algorithms.ppo.torch.ppo_torch_learner import PPOTorchLearner
@@ -31,7 +30,7 @@ from ray.rllib.utils.annotations import override
 from rllib_moore.algorithms.callbacks import PerTaskMetricsCallback
 from rllib_moore.algorithms.env_runner import MultiTaskEnvRunner
 from rllib_moore.algorithms.evaluation import evaluate_per_task
-from rllib_moore.envs.multitask import OBS, TASK_ID, task_set_of
+from rllib_moore.envs.multitask import TASK_ID, task_set_of
 from rllib_moore.modules.ppo_module import MoorePPOTorchRLModule
 
 
