@@ -264,12 +264,14 @@ def format_evaluation(results: dict) -> str:
 def list_things(args: argparse.Namespace) -> int:
     """Prints the task sets, methods, head kinds and algorithms."""
     from rllib_moore.algorithms import ALGORITHMS
-    from rllib_moore.envs.multitask import TASK_SET_BUILDERS
+    from rllib_moore.envs.multitask import TASK_SET_BUILDERS, get_task_set
     from rllib_moore.modules.network import HEAD_KINDS, METHODS
 
     print("task sets (env):")
-    for name, build in TASK_SET_BUILDERS.items():
-        print(f"  {name:<16} {', '.join(build().task_names)}")
+    for name in TASK_SET_BUILDERS:
+        names = get_task_set(name).task_names
+        shown = ", ".join(names[:10]) + (f", ... ({len(names)} tasks)" if len(names) > 10 else "")
+        print(f"  {name:<20} {shown}")
     print("  or any list of gymnasium ids: config.env_config.tasks: [MiniGrid-Empty-5x5-v0, ...]")
     print(f"methods (model_config.method): {', '.join(METHODS)}")
     print(f"heads (model_config.heads): {', '.join(HEAD_KINDS)}")

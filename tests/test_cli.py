@@ -135,5 +135,6 @@ def test_bad_command_line(tmp_path, args, message):
 def test_list(tmp_path):
     out = rllib("list", cwd=tmp_path, timeout=120)
     assert out.returncode == 0
-    for word in ("minigrid/MT3", "minigrid/MT5", "minigrid/MT7", "moore", "moe", "mtppo", "MTPPO"):
+    for word in ("minigrid/MT3", "minigrid/MT5", "minigrid/MT7", "metaworld/MT10-rand", "metaworld/MT50-rand",
+                 "LavaGapS7", "pick-place", "(50 tasks)", "moore", "moe", "mtppo", "MTPPO"):
         assert word in out.stdout
