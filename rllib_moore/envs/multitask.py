@@ -12,7 +12,6 @@ from dataclasses import dataclass
 from typing import Callable
 
 import gymnasium as gym
-import numpy as np
 
 from rllib_moore.envs.task_sets import MINIGRID_TASK_SETS, short_task_name
 
@@ -174,8 +173,3 @@ def register_envs() -> None:
 
     for name in TASK_SET_BUILDERS:
         tune.register_env(name, lambda config, name=name: make_multitask_env(config, name))
-
-
-def task_counts(task_ids: np.ndarray, num_tasks: int) -> np.ndarray:
-    """Number of samples of each task in a batch of task ids."""
-    return np.bincount(np.asarray(task_ids, dtype=np.int64), minlength=num_tasks)

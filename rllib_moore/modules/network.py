@@ -101,7 +101,3 @@ class MooreNetwork(nn.Module):
     def forward(self, x: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
         """[B, ...], [B] -> [B, out_dim]."""
         return self.head(self.representation(x, task_id), task_id)
-
-    def expert_parameters(self) -> list[nn.Parameter]:
-        """The parameters that transfer freezes: the experts'."""
-        return list(self.experts.parameters())
