@@ -190,8 +190,6 @@ def trial_param_space(algo_cls, spec: dict, args: argparse.Namespace) -> dict:
     """The Tune param_space of one experiment: the file's config plus the CLI's settings."""
     config = dict(spec.get("config") or {})
     config["env"] = spec.get("env", config.get("env"))
-    if "model_config" in config:
-        config["_model_config"] = config.pop("model_config")
     if args.local_mode:
         config.update(num_env_runners=0, evaluation_num_env_runners=0, evaluation_parallel_to_training=False)
     if args.ray_num_gpus and "num_gpus_per_learner" not in config:
