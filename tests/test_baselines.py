@@ -124,7 +124,7 @@ def test_pcgrad_gradient_is_the_mean_of_the_projected_task_gradients():
         algo.stop()
 
 
-def test_pcgrad_iteration_trains_actor_and_critic():
+def test_pcgrad_iteration_trains_actor_and_critic(tmp_path):
     algo = small_config(pcgrad=True).build_algo()
     try:
         actor, critic = _params(algo, "actor"), _params(algo, "critic")
@@ -135,6 +135,13 @@ def test_pcgrad_iteration_trains_actor_and_critic():
         assert result["learners"]["__all_modules__"]["num_nonfinite_updates"] == 0
         assert any(not torch.equal(a, b) for a, b in zip(actor, _params(algo, "actor")))
         assert any(not torch.equal(a, b) for a, b in zip(critic, _params(algo, "critic")))
+        # PCGrad's projection order is part of the checkpoint: a restored run draws the same orders.
+        rng = algo.learner_group._learner._pcgrad_generator.get_state()
+        checkpoint = algo.save_to_path(str(tmp_path / "ckpt"))
+        algo.learner_group._learner._pcgrad_generator.manual_seed(12345)
+        algo.restore_from_path(checkpoint)
+        assert torch.equal(algo.learner_group._learner._pcgrad_generator.get_state(), rng)
+        assert not torch.equal(rng, torch.Generator().manual_seed(0).get_state())  # it advanced in training
     finally:
         algo.stop()
 

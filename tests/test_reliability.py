@@ -234,3 +234,36 @@ def test_crashed_env_runner_is_restarted_and_training_goes_on(ray_with_crashing_
     # The restarted runner samples with the learner's current weights.
     for key, value in runner_state[0].items():
         assert torch.equal(value, learner_state[key]), key
+
+
+def test_failed_sub_env_is_recreated_in_its_env_runner(ray_with_crashing_env):
+    marker = ray_with_crashing_env
+    steps_per_task, n_tasks = 64, 2
+    batch = steps_per_task * n_tasks
+    config = (
+        MTPPOConfig()
+        .environment(crashing_env.ENV_NAME, env_config={"tasks": [crashing_env.CRASH_ID, "MiniGrid-DoorKey-5x5-v0"]})
+        .rl_module(model_config={"method": "moore", "num_experts": 2})
+        .multitask(steps_per_task=steps_per_task, minibatch_size_per_task=32, eval_episodes_per_task=1)
+        .training(num_epochs=1)
+        .env_runners(num_env_runners=1)
+        .fault_tolerance(restart_failed_env_runners=True, restart_failed_sub_environments=True)
+        .debugging(seed=0)
+    )
+    algo = config.build_algo()
+    try:
+        first_pid = _runner_pids(algo)
+        results = [algo.train() for _ in range(3)]
+        runner_pid = _runner_pids(algo)
+    finally:
+        algo.stop()
+
+    # The env crashed once, in that runner, which recreated its envs and was not itself restarted.
+    assert marker.read_text().split() == [str(first_pid[0])]
+    assert runner_pid == first_pid
+    assert [r["fault_tolerance"]["num_remote_worker_restarts"] for r in results] == [0, 0, 0]
+    assert [r["env_runners"].get("num_env_step_failures", 0) for r in results] == [0, 1, 1]
+    # The iteration of the crash still sampled a full, balanced batch and trained on it.
+    assert [r["env_runners"]["num_env_steps_sampled"] for r in results] == [batch] * 3
+    for r in results:
+        assert np.isfinite(r["learners"]["default_policy"]["policy_loss"])

@@ -7,20 +7,29 @@ created / start / end; not on_episode_step), metrics, weight syncing and checkpo
 and replaces the per-step connectors with the few tensor ops they amount to for these
 modules: batch the Dict observations, forward_exploration, sample from the action
 distribution. Episodes are returned exactly as SingleAgentEnvRunner returns them.
+
+A sub-env whose step raises is handled as RLlib does with `restart_failed_sub_environments`:
+the vector env is recreated, the call's episodes are dropped and sampling starts over, so the
+batch stays balanced over tasks; without the setting the error propagates (and
+`restart_failed_env_runners` restarts the whole runner).
 """
 
 from __future__ import annotations
 
 import contextlib
+import logging
 
 import numpy as np
 import torch
 from ray.rllib.core.columns import Columns
+from ray.rllib.env.env_runner import NUM_ENV_STEP_FAILURES_LIFETIME
 from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
 from ray.rllib.utils.annotations import override
 from ray.rllib.utils.metrics import WEIGHTS_SEQ_NO
 
 from rllib_moore.envs.multitask import OBS, TASK_ID
+
+logger = logging.getLogger(__name__)
 
 
 @contextlib.contextmanager
@@ -58,8 +67,14 @@ class MultiTaskEnvRunner(SingleAgentEnvRunner):
         ts = 0
         while ts < num_timesteps:
             actions, extra = self._explore_actions(self._obs)
+            failed = False
             for i, env in enumerate(envs):
-                obs, reward, terminated, truncated, info = env.step(actions[i])
+                try:
+                    obs, reward, terminated, truncated, info = env.step(actions[i])
+                except Exception as error:
+                    self._recreate_after_failed_step(error, task=i)
+                    failed = True
+                    break
                 episodes[i].add_env_step(
                     observation=obs, action=actions[i], reward=reward, infos=info,
                     terminated=terminated, truncated=truncated,
@@ -73,7 +88,10 @@ class MultiTaskEnvRunner(SingleAgentEnvRunner):
                     episodes[i].add_env_reset(observation=obs, infos=info)
                     self._make_on_episode_callback("on_episode_start", i, episodes)
                 self._obs[i] = obs
-            ts += len(envs)
+            if failed:  # new envs, new episodes: this call's batch starts over
+                envs, episodes, done_episodes, ts = self.env.unwrapped.envs, self._ongoing_episodes, [], 0
+            else:
+                ts += len(envs)
 
         # Return the ongoing chunks and continue them in the next call (as RLlib does).
         self._done_episodes_for_metrics.extend(done_episodes)
@@ -87,6 +105,18 @@ class MultiTaskEnvRunner(SingleAgentEnvRunner):
         self._ongoing_episodes = continuations
         self._increase_sampled_metrics(ts, len(done_episodes))
         return done_episodes + ongoing
+
+    def _recreate_after_failed_step(self, error: Exception, task: int) -> None:
+        """Recreates and resets the vector env after sub-env `task` raised, if the config allows."""
+        self.metrics.log_value(NUM_ENV_STEP_FAILURES_LIFETIME, 1, reduce="lifetime_sum")
+        if not self.config.restart_failed_sub_environments:
+            raise RuntimeError(
+                f"sub-env {task} failed its step ({error!r}); set "
+                "config.fault_tolerance(restart_failed_sub_environments=True) to recreate failed envs"
+            ) from error
+        logger.exception("sub-env %d failed its step; recreating the env runner's envs: %r", task, error)
+        self.make_env()
+        self._reset_sub_envs(self.env.unwrapped.envs)
 
     def _reset_sub_envs(self, envs) -> None:
         """Resets every sub-env (seeded on the first reset) and starts its episode."""

@@ -36,6 +36,9 @@ from rllib_moore.modules.network import MooreNetwork
 from rllib_moore.modules.ppo_module import MoorePPOTorchRLModule
 
 
+PCGRAD_RNG = "pcgrad_rng"  # learner state key of PCGrad's projection-order generator
+
+
 class MTPPOConfig(MultiTaskConfigMixin, PPOConfig):
     """PPOConfig with the paper's MiniGrid settings as defaults."""
 
@@ -175,6 +178,20 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
         # PCGrad: each module's per-task losses of the current minibatch, and the projection order's RNG.
         self._task_losses: dict[str, list[torch.Tensor]] = {}
         self._pcgrad_generator = torch.Generator().manual_seed(self.config.seed or 0)
+
+    @override(PPOTorchLearner)
+    def get_state(self, components=None, *, not_components=None, **kwargs) -> dict:
+        """RLlib's learner state plus PCGrad's RNG, so a restored run draws the same projection orders."""
+        state = super().get_state(components, not_components=not_components, **kwargs)
+        if self._check_component(PCGRAD_RNG, components, not_components):
+            state[PCGRAD_RNG] = self._pcgrad_generator.get_state()
+        return state
+
+    @override(PPOTorchLearner)
+    def set_state(self, state: dict) -> None:
+        super().set_state(state)
+        if PCGRAD_RNG in state:
+            self._pcgrad_generator.set_state(state[PCGRAD_RNG])
 
     @override(PPOTorchLearner)
     def configure_optimizers_for_module(self, module_id, config=None) -> None:
