@@ -1,5 +1,6 @@
-"""Reliability of MTPPO on MiniGrid (issue #6): a run killed with SIGKILL resumes where its
-checkpoints left it, and an env runner whose env crashes is restarted while training goes on."""
+"""Reliability (issue #6): a run killed with SIGKILL resumes where its checkpoints left it (MTPPO
+and MTSAC), an env runner whose env crashes is restarted while training goes on (MTPPO and
+MTSAC), and with restart_failed_sub_environments the runner recreates its envs instead."""
 
 from __future__ import annotations
 
@@ -50,7 +51,26 @@ reliability-kill:
     evaluation_parallel_to_training: false
     restart_failed_env_runners: true
 """
-STEPS_PER_ITER = 100 * 3
+# The MT10 tuned example (tuned_examples/mt10_moore.yaml), small: 20 vector steps (200 env
+# steps) an iteration, updates from iteration 1 on, the replay in every checkpoint, no evaluation.
+SMALL_MT10 = """\
+reliability-kill:
+  run: MTSAC
+  env: metaworld/MT10-rand
+  stop:
+    training_iteration: 6
+  config:
+    seed: {grid_search: [0, 1]}
+    model_config:
+      method: moore
+      num_experts: 2
+    steps_per_iteration: 20
+    learning_starts_per_task: 10
+    batch_size_per_task: 8
+    replay_capacity_per_task: 500
+    evaluation_interval: null
+"""
+KILL_CASES = {"mtppo": (SMALL_MT3, 100 * 3), "mtsac": (SMALL_MT10, 20 * 10)}  # yaml, env steps an iteration
 PROGRESS = re.compile(r"_(\d{5}) \| it (\d+) \| (\d+) steps")
 
 
@@ -106,9 +126,11 @@ def _wait_for_snapshot(proc, exp_dir: Path, deadline: float) -> dict:
     raise AssertionError(f"no experiment state with 2 checkpoints of trial 00001 in time: {snap}")
 
 
-def test_killed_run_resumes_from_its_last_checkpoint(tmp_path):
-    yaml_file = tmp_path / "small_mt3.yaml"
-    yaml_file.write_text(SMALL_MT3)
+@pytest.mark.parametrize("algo", sorted(KILL_CASES))
+def test_killed_run_resumes_from_its_last_checkpoint(tmp_path, algo):
+    spec, steps_per_iter = KILL_CASES[algo]
+    yaml_file = tmp_path / "small.yaml"
+    yaml_file.write_text(spec)
     storage = tmp_path / "results"
     exp_dir = storage / "reliability-kill"
     env = {**os.environ, "RAY_ENABLE_UV_RUN_RUNTIME_ENV": "0",
@@ -120,7 +142,7 @@ def test_killed_run_resumes_from_its_last_checkpoint(tmp_path):
         proc = subprocess.Popen(_train_args(yaml_file, storage), cwd=tmp_path, env=env,
                                 stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
     try:
-        _wait_for_snapshot(proc, exp_dir, deadline=time.monotonic() + 120)
+        _wait_for_snapshot(proc, exp_dir, deadline=time.monotonic() + 240)
         checkpoints_at_kill = sorted(exp_dir.glob("*_00001_*/checkpoint_*"))
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait(timeout=30)
@@ -153,11 +175,13 @@ def test_killed_run_resumes_from_its_last_checkpoint(tmp_path):
     assert progress and all(trial == "00001" for trial, _, _ in progress), out.stdout[-3000:]
     # The killed trial continued from its last recorded checkpoint, counters included.
     assert [it for _, it, _ in progress] == list(range(resume_from + 1, 7))
-    assert [steps for _, _, steps in progress] == [it * STEPS_PER_ITER for _, it, _ in progress]
+    assert [steps for _, _, steps in progress] == [it * steps_per_iter for _, it, _ in progress]
     result = json.loads(next(exp_dir.glob("*_00001_*/result.json")).read_text().splitlines()[-1])
     assert result["training_iteration"] == 6
-    assert result["num_env_steps_sampled_lifetime"] == 6 * STEPS_PER_ITER
+    assert result["num_env_steps_sampled_lifetime"] == 6 * steps_per_iter
     assert result["iterations_since_restore"] == 6 - resume_from
+    if algo == "mtsac":  # the replay came back with the checkpoint: 20 transitions per task an iteration
+        assert result["replay_transitions_per_task"] == 6 * 20
     assert _snapshot(exp_dir) == {"00000": ("TERMINATED", 6), "00001": ("TERMINATED", 6)}
 
 
@@ -267,3 +291,38 @@ def test_failed_sub_env_is_recreated_in_its_env_runner(ray_with_crashing_env):
     assert [r["env_runners"]["num_env_steps_sampled"] for r in results] == [batch] * 3
     for r in results:
         assert np.isfinite(r["learners"]["default_policy"]["policy_loss"])
+
+
+def test_mtsac_keeps_training_through_an_env_runner_restart(ray_with_crashing_env):
+    marker = ray_with_crashing_env
+    from rllib_moore.algorithms import MTSACConfig
+
+    steps_per_iteration, n_tasks = 40, 2  # vector steps; sub-env 0 raises at its step 100, in iteration 3
+    config = (
+        MTSACConfig()
+        .environment(crashing_env.ENV_NAME, env_config={"tasks": [crashing_env.CONTINUOUS_CRASH_ID, "Pendulum-v1"]})
+        .rl_module(model_config={"method": "moore", "num_experts": 2})
+        .env_runners(num_env_runners=1)
+        .fault_tolerance(restart_failed_env_runners=True, delay_between_env_runner_restarts_s=0.0)
+        .update_from_dict({"steps_per_iteration": steps_per_iteration, "learning_starts_per_task": 10,
+                           "batch_size_per_task": 8, "replay_capacity_per_task": 1000,
+                           "evaluation_interval": None, "seed": 0})
+    )
+    algo = config.build_algo()
+    try:
+        first_pid = _runner_pids(algo)
+        results = [algo.train() for _ in range(4)]
+        runner_pid = _runner_pids(algo)
+    finally:
+        algo.stop()
+
+    assert marker.read_text().split() == [str(first_pid[0])]
+    assert runner_pid != first_pid
+    assert [r["fault_tolerance"]["num_remote_worker_restarts"] for r in results] == [0, 0, 1, 1]
+    # Every iteration sampled its full share; the replay got it, task-balanced.
+    batch = steps_per_iteration * n_tasks
+    assert all(r["env_runners"]["num_env_steps_sampled"] >= batch for r in results)
+    per_task = [r["replay_transitions_per_task"] for r in results]
+    assert per_task == sorted(per_task) and per_task[-1] >= 4 * steps_per_iteration
+    for r in results:
+        assert np.isfinite(r["learners"]["default_policy"]["critic_loss"])

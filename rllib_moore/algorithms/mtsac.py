@@ -46,6 +46,7 @@ from rllib_moore.modules import sac_module as out
 from rllib_moore.modules.sac_module import MooreSACTorchRLModule
 
 REPLAY_STATE_FILE = "task_balanced_replay.pt"
+TRANSITIONS_PER_TASK = "replay_transitions_per_task"  # result key: transitions each task's buffer received
 
 
 class MTSACConfig(MultiTaskConfigMixin, SACConfig):
@@ -200,6 +201,7 @@ class MTSAC(SAC):
             added = self.replay.add_episodes(episodes)
         # One update per vector step taken after every task's buffer held learning_starts_per_task.
         before, self._steps_per_task = self._steps_per_task, self._steps_per_task + added // self.replay.num_tasks
+        self.metrics.log_value(TRANSITIONS_PER_TASK, self._steps_per_task, window=1)
         n_updates = self._steps_per_task - max(before, cfg.learning_starts_per_task)
         if n_updates <= 0:
             return
