@@ -202,19 +202,38 @@ def test_multi_head_gradient_only_from_own_task(minigrid_space, method, task):
     assert all(p.grad is None for p in module.actor.parameters())
 
 
-def test_multi_head_routes_samples_in_order():
+@pytest.mark.parametrize("path", ["forward_grouped", "forward_all_heads"])  # CPU / accelerator forms
+@pytest.mark.parametrize("hidden", [8, None])
+def test_multi_head_routes_samples_in_order(path, hidden):
     torch.manual_seed(0)
-    head = MultiHead(num_tasks=4, in_dim=6, out_dim=3, hidden=8)
+    head = MultiHead(num_tasks=4, in_dim=6, out_dim=3, hidden=hidden)
+    forward = getattr(head, path)
     v = torch.randn(20, 6)
     tid = torch.tensor([3, 0, 2, 2, 1, 0, 3, 3, 1, 0, 2, 0, 0, 1, 3, 2, 2, 0, 1, 3])
-    out = head(v, tid)
+    out = forward(v, tid)
     expected = torch.stack([head.heads[int(t)](v[i]) for i, t in enumerate(tid)])
     torch.testing.assert_close(out, expected)
     # A batch of only one task, and a batch with a missing task.
     only = torch.full((5,), 2)
-    torch.testing.assert_close(head(v[:5], only), head.heads[2](v[:5]))
+    torch.testing.assert_close(forward(v[:5], only), head.heads[2](v[:5]))
     tid = torch.tensor([1, 3, 1, 3])
-    torch.testing.assert_close(head(v[:4], tid), torch.stack([head.heads[int(t)](v[i]) for i, t in enumerate(tid)]))
+    torch.testing.assert_close(forward(v[:4], tid), torch.stack([head.heads[int(t)](v[i]) for i, t in enumerate(tid)]))
+
+
+def test_multi_head_forms_give_the_same_gradients():
+    torch.manual_seed(0)
+    head = MultiHead(num_tasks=3, in_dim=6, out_dim=2, hidden=8)
+    v = torch.randn(12, 6)
+    tid = torch.tensor([2, 0, 2, 2, 0, 0, 2, 0, 2, 0, 0, 2])  # task 1 has no sample
+    grads = {}
+    for path in ("forward_grouped", "forward_all_heads"):
+        head.zero_grad(set_to_none=True)
+        x = v.clone().requires_grad_()
+        (getattr(head, path)(x, tid) ** 2).sum().backward()
+        grads[path] = [x.grad] + [p.grad if p.grad is not None else torch.zeros_like(p) for p in head.parameters()]
+    for grouped, batched in zip(grads["forward_grouped"], grads["forward_all_heads"]):
+        torch.testing.assert_close(grouped, batched)
+    assert not any(p.grad.any() for p in head.heads[1].parameters())  # the unused head: zero gradient
 
 
 def test_single_head_shared_and_task_conditioned(minigrid_space):

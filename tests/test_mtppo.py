@@ -170,6 +170,10 @@ def test_nonfinite_updates_are_skipped_and_counted():
         after = _params(algo, "actor") + _params(algo, "critic")
         assert all(torch.equal(a, b) for a, b in zip(before, after))  # NaN never reached the weights
         assert all(torch.isfinite(p).all() for p in after)
+        learner = algo.learner_group._learner
+        for name in ("actor", "critic"):  # nor the Adam state: no step counted, no moments
+            for state in learner.get_optimizer("default_policy", name).state.values():
+                assert int(state["step"]) == 0 and not state["exp_avg"].any(), name
         # every minibatch holds NaN rewards: every update of the iteration was skipped
         assert result["learners"]["__all_modules__"]["num_nonfinite_updates"] >= 2
     finally:
@@ -180,7 +184,7 @@ def test_too_many_nonfinite_updates_stop_the_run():
     ray.tune.register_env("nan-test", lambda c: make_multitask_env(c, "nan-test"))
     algo = nan_config(max_in_a_row=2).build_algo()
     try:
-        with pytest.raises(RuntimeError, match="2 updates in a row had a non-finite loss"):
+        with pytest.raises(RuntimeError, match=r"\d+ updates in a row had a non-finite loss"):
             algo.train()
     finally:
         algo.stop()

@@ -12,38 +12,50 @@ NUM_NONFINITE_UPDATES = "num_nonfinite_updates"
 
 
 class NonFiniteUpdateGuard:
-    """TorchLearner mixin: compute_gradients returns {} (no step) when a loss or gradient is not finite.
+    """TorchLearner mixin: a minibatch whose loss or gradient is not finite changes neither the
+    weights nor the Adam state.
 
-    The count is in the results at learners/__all_modules__/num_nonfinite_updates;
-    `config.max_consecutive_nonfinite_updates` in a row raise (0: never).
+    Without a host sync: the check stays a device tensor and reaches the (fused) Adam
+    optimisers as `found_inf`, as torch.amp's GradScaler passes it, and they skip the step.
+    The count is in the results at learners/__all_modules__/num_nonfinite_updates; once per
+    learner update (a training iteration), a run of `config.max_consecutive_nonfinite_updates`
+    skipped minibatches in a row raises (0: never).
     """
 
-    def _all_finite(self, loss_per_module, grads) -> bool:
-        """One check (one device sync) over the losses and every gradient."""
+    def _guard_gradients(self, loss_per_module: dict, grads: dict) -> dict:
+        """Marks this step for skipping on the optimisers if any loss or gradient is inf/NaN."""
         norms = [loss.detach().sum() for loss in loss_per_module.values()]
         if grads:
             norms.append(torch.nn.utils.get_total_norm(list(grads.values())))  # inf/NaN if any entry is
-        finite = bool(torch.isfinite(torch.stack(norms)).all()) if norms else True
-        if finite:
-            self._consecutive_nonfinite = 0
-            self.metrics.log_value((ALL_MODULES, NUM_NONFINITE_UPDATES), 0, reduce="lifetime_sum")
-        return finite
+        nonfinite = ~torch.isfinite(torch.stack(norms)).all()  # [] bool, on the device
+        found_inf = nonfinite.float()
+        for optim in self._optimizer_parameters:
+            optim.found_inf = found_inf  # fused Adam skips the step (weights, moments and count)
+        run = getattr(self, "_nonfinite_run", None)
+        run = torch.zeros((), dtype=torch.long, device=nonfinite.device) if run is None else run
+        self._nonfinite_run = torch.where(nonfinite, run + 1, 0)  # skipped minibatches in a row
+        longest = getattr(self, "_longest_nonfinite_run", None)
+        self._longest_nonfinite_run = self._nonfinite_run if longest is None else torch.maximum(longest, self._nonfinite_run)
+        self.metrics.log_value((ALL_MODULES, NUM_NONFINITE_UPDATES), found_inf, reduce="lifetime_sum")
+        return grads
 
-    def _skip_update(self) -> dict:
-        """Drops a non-finite update: no gradient reaches the optimisers (Adam skips params
-        without .grad), the skip is counted, and too many in a row stop the run."""
-        for param in self._params.values():
-            param.grad = None
-        self._consecutive_nonfinite = getattr(self, "_consecutive_nonfinite", 0) + 1
-        self.metrics.log_value((ALL_MODULES, NUM_NONFINITE_UPDATES), 1, reduce="lifetime_sum")
-        logger.warning("skipped an update with a non-finite loss or gradient (%d in a row)", self._consecutive_nonfinite)
+    def after_gradient_based_update(self, *, timesteps) -> None:
+        super().after_gradient_based_update(timesteps=timesteps)
+        self._check_nonfinite_run()
+
+    def _check_nonfinite_run(self) -> None:
+        """Once per update call (one host sync): warns of skipped minibatches, raises on too many in a row."""
+        longest = getattr(self, "_longest_nonfinite_run", None)
+        if longest is None:
+            return
+        longest, self._longest_nonfinite_run = int(longest), self._nonfinite_run
+        if not longest:
+            return
+        logger.warning("skipped updates with a non-finite loss or gradient (%d in a row)", longest)
         limit = self.config.max_consecutive_nonfinite_updates
-        if limit and self._consecutive_nonfinite >= limit:
+        if limit and longest >= limit:
             raise RuntimeError(
-                f"{self._consecutive_nonfinite} updates in a row had a non-finite loss or gradient; "
+                f"{longest} updates in a row had a non-finite loss or gradient; "
                 f"stopped before NaN reaches the weights. Check the rewards and observations for "
                 f"NaN/inf or lower the learning rate (max_consecutive_nonfinite_updates={limit})"
             )
-        return {}
-
-

@@ -198,9 +198,9 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
         module = self._module[module_id]
         for name, net, lr in (("actor", module.actor, config.lr), ("critic", module.critic, config.critic_lr)):
             params = [p for p in net.parameters() if p.requires_grad]
-            if params:
+            if params:  # fused Adam: the non-finite guard skips steps through its found_inf
                 self.register_optimizer(
-                    module_id=module_id, optimizer_name=name, optimizer=torch.optim.Adam(params),
+                    module_id=module_id, optimizer_name=name, optimizer=torch.optim.Adam(params, fused=True),
                     params=params, lr_or_lr_schedule=lr,
                 )
 
@@ -218,8 +218,10 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
         mask = batch.get(Columns.LOSS_MASK)
         mask = torch.ones_like(batch[Columns.REWARDS], dtype=torch.bool) if mask is None else mask.bool()
 
+        rows = mask.sum()
+
         def mean(x: torch.Tensor) -> torch.Tensor:
-            return x[mask].mean()
+            return torch.where(mask, x, 0.0).sum() / rows  # x[mask].mean() without a device sync
 
         # Actor: clipped surrogate + entropy bonus; per row, [B].
         dist = module.get_train_action_dist_cls().from_logits(fwd_out[Columns.ACTION_DIST_INPUTS])
@@ -283,7 +285,7 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
             grads = super().compute_gradients(loss_per_module, **kwargs)
         # Parameters without gradient this step (the critic after its epochs) are left out.
         grads = {pid: g for pid, g in grads.items() if g is not None}
-        return grads if self._all_finite(loss_per_module, grads) else self._skip_update()
+        return self._guard_gradients(loss_per_module, grads)
 
     def _pcgrad_gradients(self) -> dict:
         """Per optimiser (the actor, the critic): the mean of the PCGrad-projected task gradients."""

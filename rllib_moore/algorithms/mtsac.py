@@ -156,7 +156,7 @@ class MTSACTorchLearner(NonFiniteUpdateGuard, TorchLearner):
     def compute_gradients(self, loss_per_module, **kwargs):
         grads = super().compute_gradients(loss_per_module, **kwargs)
         grads = {pid: g for pid, g in grads.items() if g is not None}
-        return grads if self._all_finite(loss_per_module, grads) else self._skip_update()
+        return self._guard_gradients(loss_per_module, grads)
 
     @override(TorchLearner)
     def apply_gradients(self, gradients_dict) -> None:

@@ -12,13 +12,20 @@ def _mlp(in_dim: int, hidden: int | None, out_dim: int) -> nn.Module:
     return nn.Sequential(nn.Linear(in_dim, hidden), nn.Tanh(), nn.Linear(hidden, out_dim))
 
 
+def _linears(head: nn.Module) -> list[nn.Linear]:
+    """The Linear layers of an `_mlp` head, in order (tanh between them)."""
+    return [head] if isinstance(head, nn.Linear) else [m for m in head if isinstance(m, nn.Linear)]
+
+
 class MultiHead(nn.Module):
     """One output function per task, chosen by each sample's task id.
 
-    Samples are grouped by task (one argsort), each group goes through its task's head,
-    and the results are put back in order. benchmarks/heads.py measures this against one
-    batched einsum over all heads: grouping is faster at training batch sizes,
-    because the batched form computes every head for every sample.
+    On the CPU, samples are grouped by task (one argsort), each group goes through its
+    task's head, and the results are put back in order. benchmarks/heads.py measures this
+    against one batched matmul over all heads: grouping is faster on the CPU at training batch
+    sizes, because the batched form computes every head for every sample. Grouping needs the
+    group sizes on the host, though, so on an accelerator, where that is a device sync in
+    every forward, the batched form runs instead.
     """
 
     def __init__(self, num_tasks: int, in_dim: int, out_dim: int, hidden: int | None = 128):
@@ -28,6 +35,24 @@ class MultiHead(nn.Module):
 
     def forward(self, v: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
         """v [B, d], task_id [B] -> [B, out]."""
+        if v.device.type != "cpu":
+            return self.forward_all_heads(v, task_id)
+        return self.forward_grouped(v, task_id)
+
+    def forward_all_heads(self, v: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
+        """Every head on every sample as batched matmuls, then each sample's own: no host sync."""
+        x = v.expand(len(self.heads), *v.shape)  # [T, B, d]
+        layers = list(zip(*(_linears(head) for head in self.heads)))  # per depth: T Linears
+        for depth, linears in enumerate(layers):
+            weight = torch.stack([layer.weight for layer in linears]).transpose(1, 2)  # [T, in, out]
+            bias = torch.stack([layer.bias for layer in linears]).unsqueeze(1)  # [T, 1, out]
+            x = torch.baddbmm(bias, x, weight)  # [T, B, out]
+            if depth < len(layers) - 1:
+                x = torch.tanh(x)
+        return x[task_id, torch.arange(v.shape[0], device=v.device)]  # [B, out]
+
+    def forward_grouped(self, v: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
+        """Samples grouped by task, each group through its own head (group sizes on the host)."""
         counts = torch.bincount(task_id, minlength=len(self.heads)).tolist()
         if len(counts) > len(self.heads):
             raise ValueError(
