@@ -36,7 +36,8 @@ class CheckpointPolicy:
             return evaluate_metaworld_protocol(self.module, task_set, episodes_per_task or 50, seed)
         episodes_per_task = episodes_per_task or self.config.eval_episodes_per_task
         slots = list(range(task_set.num_tasks * episodes_per_task))
-        evaluator = PerTaskEvaluator(task_set, episodes_per_task, slots, seed)
+        evaluator = PerTaskEvaluator(task_set, episodes_per_task, slots, seed,
+                                     getattr(self.config, "eval_envs_per_task", None))
         return summarise([evaluator.run(self.module)], task_set.task_names)
 
 

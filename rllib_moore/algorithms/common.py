@@ -29,6 +29,9 @@ def set_multitask_defaults(config: AlgorithmConfig) -> None:
     config.callbacks_class = PerTaskMetricsCallback
     config.evaluation_interval = 1
     config.custom_evaluation_function = evaluate_per_task
+    # Envs per task of the evaluation (None: one per episode, all episodes at once); fewer run
+    # the episodes in rounds and hold less memory.
+    config.eval_envs_per_task = None
     config.min_time_s_per_iteration = None
     # A crashed env runner is back within seconds (RLlib waits 60 s by default).
     config.delay_between_env_runner_restarts_s = 5.0

@@ -1,8 +1,9 @@
 """The paper's evaluation: N episodes per task, stochastic policy, undiscounted return (and, as an
 option for Meta-World, Meta-World's own protocol: eval_protocol="metaworld").
 
-All n_tasks x N episodes run at once in one batch of envs, each env exactly one episode,
-so no task gets more episodes because its episodes are shorter. Results (in the
+The n_tasks x N episodes run in one batch of envs (or, with eval_envs_per_task, in rounds of
+that many envs per task), each env one episode a round, so no task gets more episodes because
+its episodes are shorter. Results (in the
 Algorithm's results under "evaluation"):
     env_runners/episode_return_mean                  mean over tasks of the per-task means
     env_runners/success_rate_mean                    mean over tasks (envs reporting "success")
@@ -27,45 +28,63 @@ from rllib_moore.modules.sac_module import squashed_gaussian
 
 
 class PerTaskEvaluator:
-    """Runs one episode in each of its env slots with a module's stochastic policy.
+    """Runs one episode in each of its episode slots with a module's stochastic policy.
 
-    Slot s runs task s // episodes_per_task; its env is seeded once, with seed + s, and
-    continues its own random stream from round to round.
+    Slot s is episode e = s % N of task s // N (N episodes per task). It runs on env e % E of
+    its task, in round e // E (E = envs_per_task, default N: every episode at once). Each
+    round steps its episodes in one batch until all are done, so no task gets more episodes
+    because its episodes are shorter; fewer envs per task keep memory down (a Meta-World env
+    holds about 21 MB). An env is seeded once, at its first episode, with seed + that slot,
+    and continues its own random stream afterwards.
     """
 
-    def __init__(self, task_set: TaskSet, episodes_per_task: int, slots: list[int], seed: int | None):
+    def __init__(self, task_set: TaskSet, episodes_per_task: int, slots: list[int], seed: int | None,
+                 envs_per_task: int | None = None):
         base = 10_000_019 + (seed or 0)
+        per_task = min(envs_per_task or episodes_per_task, episodes_per_task)
         self.tasks = np.array([s // episodes_per_task for s in slots])
-        self.envs = [task_set.make(int(t)) for t in self.tasks]
-        self._first_seeds = [base + s for s in slots]
+        envs: dict[tuple[int, int], object] = {}  # (task, env index) -> env
+        self._first_seeds: dict[int, int] = {}  # id(env) -> seed of its first reset
+        self.slot_envs = []
+        for s, task in zip(slots, self.tasks):
+            key = (int(task), (s % episodes_per_task) % per_task)
+            if key not in envs:
+                envs[key] = task_set.make(key[0])
+                self._first_seeds[id(envs[key])] = base + s
+            self.slot_envs.append(envs[key])
+        episode_round = [(s % episodes_per_task) // per_task for s in slots]
+        self.rounds = [[k for k, r in enumerate(episode_round) if r == i] for i in sorted(set(episode_round))]
         self._generator = torch.Generator().manual_seed(base + (slots[0] if slots else 0))
 
     def run(self, module) -> dict:
-        """One evaluation round: {"task": [n], "return": [n], "success": [n], "steps": int, ...}."""
-        n = len(self.envs)
-        seeds, self._first_seeds = self._first_seeds, [None] * n  # seed once, then continue
-        obs = [env.reset(seed=s)[0] for env, s in zip(self.envs, seeds)]
+        """One evaluation: {"task": [n], "return": [n], "success": [n], "steps": int, ...}."""
+        n = len(self.slot_envs)
         returns = np.zeros(n)
         success = np.zeros(n, dtype=bool)
-        active = np.ones(n, dtype=bool)
+        steps, reports_success = 0, False
         device = next(module.parameters()).device
         with single_threaded():
-            steps, reports_success = self._run_episodes(module, obs, returns, success, active, device)
+            for episode_slots in self.rounds:
+                round_steps, reports = self._run_episodes(module, episode_slots, returns, success, device)
+                steps, reports_success = steps + round_steps, reports_success or reports
         return {"task": self.tasks, "return": returns, "success": success, "steps": steps,
                 "reports_success": reports_success}
 
-    def _run_episodes(self, module, obs, returns, success, active, device) -> tuple[int, bool]:
-        """Steps the still-running envs with one batched forward until all are done."""
+    def _run_episodes(self, module, episode_slots: list[int], returns, success, device) -> tuple[int, bool]:
+        """One episode in each of these slots (distinct envs), one batched forward per step."""
+        envs = [self.slot_envs[k] for k in episode_slots]
+        obs = [env.reset(seed=self._first_seeds.pop(id(env), None))[0] for env in envs]
+        active = np.ones(len(envs), dtype=bool)
         steps, reports_success = 0, False
         while active.any():
             idx = np.flatnonzero(active)
             actions = self._actions(module, [obs[i] for i in idx], device)
             for i, action in zip(idx, actions):
-                obs[i], reward, terminated, truncated, info = self.envs[i].step(action)
-                returns[i] += reward
+                obs[i], reward, terminated, truncated, info = envs[i].step(action)
+                returns[episode_slots[i]] += reward
                 if "success" in info:
                     reports_success = True
-                    success[i] |= bool(info["success"])
+                    success[episode_slots[i]] |= bool(info["success"])
                 active[i] = not (terminated or truncated)
             steps += len(idx)
         return steps, reports_success
@@ -119,7 +138,8 @@ def _run_on_env_runner(env_runner, num_runners: int) -> dict:
         n_slots = task_set.num_tasks * cfg.eval_episodes_per_task
         index = max(0, env_runner.worker_index - 1) if num_runners > 1 else 0
         slots = list(range(index, n_slots, num_runners))
-        evaluator = PerTaskEvaluator(task_set, cfg.eval_episodes_per_task, slots, cfg.seed)
+        evaluator = PerTaskEvaluator(task_set, cfg.eval_episodes_per_task, slots, cfg.seed,
+                                     getattr(cfg, "eval_envs_per_task", None))
         env_runner._per_task_evaluator = evaluator
     return evaluator.run(env_runner.module)
 

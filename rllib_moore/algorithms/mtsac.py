@@ -71,6 +71,9 @@ class MTSACConfig(MultiTaskConfigMixin, SACConfig):
         self.eval_protocol = "paper"  # or "metaworld": metaworld.evaluation, 50 episodes per task
         self.store_replay_in_checkpoints = True
         set_multitask_defaults(self)
+        # Each task's 10 episodes on 2 envs, 5 rounds: MT50's evaluation holds 100 Meta-World
+        # envs (about 2 GB) instead of 500 (about 10 GB).
+        self.eval_envs_per_task = 2
         self.rollout_fragment_length = 10  # vector steps per sample call, then as many updates
         self.rl_module_spec = RLModuleSpec(module_class=MooreSACTorchRLModule)
 
