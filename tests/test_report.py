@@ -68,21 +68,31 @@ def moore_report(sweep) -> Path:
     return out
 
 
-def table_rows(summary: str) -> dict[str, list[str]]:
-    """{method: its cells} of the summary's table."""
-    rows = [line.strip("|").split("|") for line in summary.splitlines() if line.startswith("| mo")]
+def table_rows(summary: str, header: str = "| method | seeds |") -> dict[str, list[str]]:
+    """{method: its cells} of the summary's table that starts with `header`."""
+    lines = summary.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(header))
+    rows = []
+    for line in lines[start + 2:]:
+        if not line.startswith("|"):
+            break
+        rows.append(line.strip("|").split("|"))
     return {cells[0].strip(): [c.strip() for c in cells[1:]] for cells in rows}
 
 
-def expected_cell(sweep: Path, method: str, mark: int) -> tuple[float, float]:
-    """(mean, sample std) over seeds of the last evaluation at or before `mark`, from result.json."""
+def expected_cell(sweep: Path, method: str, mark: int | None, task: str | None = None) -> tuple[float, float]:
+    """(mean, sample std) over seeds of the last evaluation at or before `mark` (None: the mean of
+    all of a seed's evaluations, which are fewer than 10), from result.json; of one task if given."""
     values = []
     for params in sweep.glob("*/params.json"):
         trial = params.parent
         if json.loads(params.read_text())["model_config"]["method"] == method:
             rows = [json.loads(line) for line in (trial / "result.json").read_text().splitlines()]
-            values.append([r["evaluation"]["env_runners"]["episode_return_mean"] for r in rows
-                           if r["num_env_steps_sampled_lifetime"] <= mark][-1])
+            evals = [r["evaluation"]["env_runners"] for r in rows
+                     if mark is None or r["num_env_steps_sampled_lifetime"] <= mark]
+            evals = [e["per_task"][task] if task else e for e in evals]
+            returns = [e["episode_return_mean"] for e in evals]
+            values.append(np.mean(returns) if mark is None else returns[-1])
     assert len(values) == 2
     return float(np.mean(values)), float(np.std(values, ddof=1))
 
@@ -96,8 +106,9 @@ def test_report_writes_curves_and_summary(sweep):
     assert f"`{METRIC}`" in summary and summary in out.stdout
     rows = table_rows(summary)
     assert set(rows) == {"moore/multi", "moe/multi"}
-    assert all(cells[0] == "2" and len(cells) == 1 + 5 for cells in rows.values())  # 2 seeds, 5 default marks
-    assert "| method | seeds | 77 | 154 | 230 | 307 | 384 |" in summary  # evenly spaced up to 384 steps
+    assert all(cells[0] == "2" and len(cells) == 1 + 5 + 1 for cells in rows.values())  # 2 seeds, 5 default marks
+    # evenly spaced up to 384 steps, and the mean of the last evaluations
+    assert "| method | seeds | 77 | 154 | 230 | 307 | 384 | last 10 evaluations |" in summary
 
 
 def test_table_matches_result_json(sweep, moore_report):
@@ -105,9 +116,16 @@ def test_table_matches_result_json(sweep, moore_report):
     assert set(rows) == {"moore/multi", "moe/multi"}
     for label, cells in rows.items():
         assert cells[0] == "2"
-        for mark, cell in zip(MARKS, cells[1:]):
+        for mark, cell in zip([*MARKS, None], cells[1:], strict=True):
             mean, std = (float(v) for v in cell.split("±"))
             assert (mean, std) == pytest.approx(expected_cell(sweep, label.split("/")[0], mark), abs=6e-4)
+    # Per task at the last mark.
+    per_task = table_rows((moore_report / "summary.md").read_text(), header="| method | LavaGapS7 |")
+    assert set(per_task) == {"moore/multi", "moe/multi"}
+    for label, cells in per_task.items():
+        for task, cell in zip(("LavaGapS7", "RedBlueDoors-6x6", "MemoryS11"), cells, strict=True):
+            mean, std = (float(v) for v in cell.split("±"))
+            assert (mean, std) == pytest.approx(expected_cell(sweep, label.split("/")[0], MARKS[-1], task), abs=6e-4)
 
 
 def distances(points: np.ndarray) -> np.ndarray:

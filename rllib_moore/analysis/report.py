@@ -24,6 +24,7 @@ from rllib_moore.errors import UsageError
 
 NUM_DEFAULT_MARKS = 5
 OBSERVATION_STEPS_PER_TASK = 32
+LAST_EVALUATIONS = 10  # the table's last column: the mean of each seed's last 10 evaluations
 
 
 @dataclass
@@ -144,14 +145,36 @@ def table_cell(values: list[float], num_seeds: int) -> str:
     return cell + (f" (n={len(values)})" if len(values) < num_seeds else "")
 
 
+def last_evaluations_mean(trial: Trial, key: str, n: int = LAST_EVALUATIONS) -> float:
+    """The mean of the last n values of `key` (NaN if none)."""
+    values = trial.series(key)[1][-n:]
+    return float(values.mean()) if len(values) else float("nan")
+
+
 def marks_table(results: TaskSetResults) -> list[str]:
-    """The Markdown table of one task set: a row per method, a column per mark."""
-    lines = ["| method | seeds | " + " | ".join(steps_label(m) for m in results.marks) + " |",
-             "|---|---|" + "---|" * len(results.marks)]
+    """The Markdown table of one task set: a row per method, a column per mark, and the mean
+    of each seed's last evaluations."""
+    lines = ["| method | seeds | " + " | ".join(steps_label(m) for m in results.marks)
+             + f" | last {LAST_EVALUATIONS} evaluations |",
+             "|---|---|" + "---|" * (len(results.marks) + 1)]
     for method, trials in results.methods.items():
         cells = [table_cell([value_at(t, results.metric, m) for t in trials], len(trials)) for m in results.marks]
+        cells.append(table_cell([last_evaluations_mean(t, results.metric) for t in trials], len(trials)))
         lines.append(f"| {method} | {len(trials)} | " + " | ".join(cells) + " |")
     return lines
+
+
+def per_task_table(results: TaskSetResults) -> list[str]:
+    """Per task at the last mark: a row per method, a column per task (empty without per-task keys)."""
+    if not results.per_task:
+        return []
+    mark = results.marks[-1]
+    lines = [f"Per task at {steps_label(mark)} env steps:", "",
+             "| method | " + " | ".join(results.per_task) + " |", "|---|" + "---|" * len(results.per_task)]
+    for method, trials in results.methods.items():
+        cells = [table_cell([value_at(t, key, mark) for t in trials], len(trials)) for key in results.per_task.values()]
+        lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    return lines + [""]
 
 
 # ---------------------------------------------------------------------------------------
@@ -322,12 +345,13 @@ def summary_text(results_dir: str, parts: list[TaskSetResults], left_out: list[T
     lines = [f"# Report: {results_dir}", "",
              (f"x axis: `{X_KEY}`. Curves: mean over seeds and its 95% confidence interval "
               "(mean ± t_{0.975,n-1}·std/√n). Tables: mean ± std over seeds (sample std) of each seed's "
-              "last evaluation at or before the env-step mark."), "",
+              "last evaluation at or before the env-step mark; the last column, the mean of each seed's last "
+              f"{LAST_EVALUATIONS} evaluations."), "",
              "![learning curves](learning_curves.png)", ""]
     if any(part.per_task for part in parts):
         lines += ["![per-task curves](per_task_curves.png)", ""]
     for part in parts:
-        lines += [f"## {part.env}", "", f"Metric: `{part.metric}`.", "", *marks_table(part), ""]
+        lines += [f"## {part.env}", "", f"Metric: `{part.metric}`.", "", *marks_table(part), "", *per_task_table(part)]
     lines += ["## Seeds", ""]
     lines += [f"- {part.env} {method}: {len(trials)} seed(s): {', '.join(t.path.name for t in trials)}"
               for part in parts for method, trials in part.methods.items()]

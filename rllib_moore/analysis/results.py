@@ -142,9 +142,20 @@ def per_task_keys(trials: list[Trial], metric: str) -> dict[str, str]:
                     task, _, task_leaf = key[len(prefix):].rpartition("/")
                     leaves[task].add(task_leaf)
     keys = {}
-    for task, found in leaves.items():
+    for task in sorted(leaves, key=task_order(trials)):
         for candidate in (leaf, leaf.removesuffix("_mean")):
-            if candidate in found:
+            if candidate in leaves[task]:
                 keys[task] = f"{prefix}{task}/{candidate}"
                 break
     return keys
+
+
+def task_order(trials: list[Trial]):
+    """Sort key of task names: their order in the trials' task set, unknown names after, by name."""
+    from rllib_moore.envs.multitask import task_set_of
+
+    try:
+        names = task_set_of(trials[0].config).task_names
+    except Exception:  # a task set this install does not know: by name
+        names = []
+    return lambda task: (names.index(task) if task in names else len(names), task)
