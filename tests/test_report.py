@@ -183,3 +183,18 @@ def test_confidence_interval_and_common_grid():
                          (np.array([5.0, 15.0]), np.array([5.0, 15.0]))])
     assert x == pytest.approx([5.0, 10.0, 15.0])  # the union within the range both seeds cover
     assert ys == pytest.approx(np.array([[0.5, 1.0, 1.5], [5.0, 10.0, 15.0]]))
+
+
+def test_single_task_runs_are_grouped_by_their_task():
+    from rllib_moore.analysis.results import Trial, group_trials
+
+    def trial(seed: int, tasks: list[str] | None) -> Trial:
+        config = {"env": "minigrid/MT7", "seed": seed, "model_config": {"method": "mtppo", "heads": "multi"}}
+        if tasks:
+            config["env_config"] = {"tasks": tasks}
+        return Trial(Path(f"trial_{seed}_{tasks}"), config, [])
+
+    trials = [trial(s, [t]) for s in (0, 1) for t in ("MiniGrid-LavaGapS7-v0", "MiniGrid-MemoryS11-v0")]
+    groups = group_trials(trials + [trial(0, None)])
+    assert list(groups) == ["minigrid/MT7", "minigrid/MT7 [LavaGapS7]", "minigrid/MT7 [MemoryS11]"]
+    assert [len(g["mtppo/multi"]) for g in groups.values()] == [1, 2, 2]

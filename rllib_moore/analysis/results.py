@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rllib_moore.envs.task_sets import short_task_name
 from rllib_moore.errors import UsageError
 
 X_KEY = "num_env_steps_sampled_lifetime"
@@ -28,7 +29,10 @@ class Trial:
 
     @property
     def env(self) -> str:
-        return str(self.config.get("env", "?"))
+        """The task set, e.g. 'minigrid/MT3'; a run on a task list names it: 'minigrid/MT7 [LavaGapS7]'."""
+        env = str(self.config.get("env", "?"))
+        tasks = (self.config.get("env_config") or {}).get("tasks")
+        return f"{env} [{', '.join(short_task_name(t) for t in tasks)}]" if tasks else env
 
     @property
     def method(self) -> str:
