@@ -31,11 +31,10 @@ class NonFiniteUpdateGuard:
         found_inf = nonfinite.float()
         for optim in self._optimizer_parameters:
             optim.found_inf = found_inf  # fused Adam skips the step (weights, moments and count)
-        run = getattr(self, "_nonfinite_run", None)
-        run = torch.zeros((), dtype=torch.long, device=nonfinite.device) if run is None else run
-        self._nonfinite_run = torch.where(nonfinite, run + 1, 0)  # skipped minibatches in a row
-        longest = getattr(self, "_longest_nonfinite_run", None)
-        self._longest_nonfinite_run = self._nonfinite_run if longest is None else torch.maximum(longest, self._nonfinite_run)
+        if not hasattr(self, "_nonfinite_run"):
+            self._nonfinite_run = self._longest_nonfinite_run = torch.zeros((), dtype=torch.long, device=nonfinite.device)
+        self._nonfinite_run = torch.where(nonfinite, self._nonfinite_run + 1, 0)  # skipped minibatches in a row
+        self._longest_nonfinite_run = torch.maximum(self._longest_nonfinite_run, self._nonfinite_run)  # this update's
         self.metrics.log_value((ALL_MODULES, NUM_NONFINITE_UPDATES), found_inf, reduce="lifetime_sum")
         return grads
 
@@ -45,10 +44,10 @@ class NonFiniteUpdateGuard:
 
     def _check_nonfinite_run(self) -> None:
         """Once per update call (one host sync): warns of skipped minibatches, raises on too many in a row."""
-        longest = getattr(self, "_longest_nonfinite_run", None)
-        if longest is None:
+        if not hasattr(self, "_nonfinite_run"):
             return
-        longest, self._longest_nonfinite_run = int(longest), self._nonfinite_run
+        # The next update's longest run starts with the run this one ends in.
+        longest, self._longest_nonfinite_run = int(self._longest_nonfinite_run), self._nonfinite_run
         if not longest:
             return
         logger.warning("skipped updates with a non-finite loss or gradient (%d in a row)", longest)
