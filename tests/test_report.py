@@ -198,3 +198,20 @@ def test_single_task_runs_are_grouped_by_their_task():
     groups = group_trials(trials + [trial(0, None)])
     assert list(groups) == ["minigrid/MT7", "minigrid/MT7 [LavaGapS7]", "minigrid/MT7 [MemoryS11]"]
     assert [len(g["mtppo/multi"]) for g in groups.values()] == [1, 2, 2]
+
+
+def test_a_run_that_has_not_reached_a_mark_is_left_out_of_its_cell():
+    from rllib_moore.analysis.report import TaskSetResults, marks_table
+    from rllib_moore.analysis.results import RETURN_KEY, X_KEY, Trial
+
+    def trial(seed: int, values: list[float]) -> Trial:
+        rows = [{X_KEY: 100 * (i + 1), RETURN_KEY: v} for i, v in enumerate(values)]
+        return Trial(Path(f"seed{seed}"), {"env": "minigrid/MT3", "seed": seed}, rows)
+
+    done, running = trial(0, [0.1, 0.2, 0.3, 0.4]), trial(1, [0.3, 0.4])  # to 400 and 200 env steps
+    part = TaskSetResults(env="minigrid/MT3", metric=RETURN_KEY, methods={"moore/multi": [done, running]},
+                          marks=[200, 400], per_task={})
+    row = marks_table(part)[2]
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[:3] == ["moore/multi", "2", "0.300 ± 0.141"]  # at 200 both runs count
+    assert cells[3:] == ["0.400 (n=1)", "0.250 (n=1)"]  # at 400 and over the last 10 only the finished one

@@ -106,10 +106,11 @@ def seed_curve(trials: list[Trial], key: str) -> Curve | None:
 
 
 def value_at(trial: Trial, key: str, mark: float) -> float:
-    """The last value of `key` at or before env step `mark` (NaN if none)."""
+    """The last value of `key` at or before env step `mark` (NaN if none, or if the run has not
+    reached `mark`: a run still going or cut short does not stand in with an earlier value)."""
     x, y = trial.series(key)
     i = np.searchsorted(x, mark, side="right") - 1
-    return float(y[i]) if i >= 0 else float("nan")
+    return float(y[i]) if i >= 0 and x[-1] >= mark else float("nan")
 
 
 def default_marks(trials: list[Trial], metric: str) -> list[int]:
@@ -145,10 +146,10 @@ def table_cell(values: list[float], num_seeds: int) -> str:
     return cell + (f" (n={len(values)})" if len(values) < num_seeds else "")
 
 
-def last_evaluations_mean(trial: Trial, key: str, n: int = LAST_EVALUATIONS) -> float:
-    """The mean of the last n values of `key` (NaN if none)."""
-    values = trial.series(key)[1][-n:]
-    return float(values.mean()) if len(values) else float("nan")
+def last_evaluations_mean(trial: Trial, key: str, until: float, n: int = LAST_EVALUATIONS) -> float:
+    """The mean of the last n values of `key` (NaN if none, or if the run has not reached env step `until`)."""
+    x, y = trial.series(key)
+    return float(y[-n:].mean()) if len(x) and x[-1] >= until else float("nan")
 
 
 def marks_table(results: TaskSetResults) -> list[str]:
@@ -159,7 +160,7 @@ def marks_table(results: TaskSetResults) -> list[str]:
              "|---|---|" + "---|" * (len(results.marks) + 1)]
     for method, trials in results.methods.items():
         cells = [table_cell([value_at(t, results.metric, m) for t in trials], len(trials)) for m in results.marks]
-        cells.append(table_cell([last_evaluations_mean(t, results.metric) for t in trials], len(trials)))
+        cells.append(table_cell([last_evaluations_mean(t, results.metric, results.marks[-1]) for t in trials], len(trials)))
         lines.append(f"| {method} | {len(trials)} | " + " | ".join(cells) + " |")
     return lines
 
@@ -346,7 +347,8 @@ def summary_text(results_dir: str, parts: list[TaskSetResults], left_out: list[T
              (f"x axis: `{X_KEY}`. Curves: mean over seeds and its 95% confidence interval "
               "(mean ± t_{0.975,n-1}·std/√n). Tables: mean ± std over seeds (sample std) of each seed's "
               "last evaluation at or before the env-step mark; the last column, the mean of each seed's last "
-              f"{LAST_EVALUATIONS} evaluations."), "",
+              f"{LAST_EVALUATIONS} evaluations. Runs that have not reached a mark (still running, or "
+              "stopped early) are left out of its cells, which then say n=."), "",
              "![learning curves](learning_curves.png)", ""]
     if any(part.per_task for part in parts):
         lines += ["![per-task curves](per_task_curves.png)", ""]
