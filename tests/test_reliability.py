@@ -207,23 +207,32 @@ def _runner_pids(algo) -> list[int]:
     return algo.env_runner_group.foreach_env_runner(lambda runner: os.getpid(), local_env_runner=False)
 
 
-def test_crashed_env_runner_is_restarted_and_training_goes_on(ray_with_crashing_env):
-    marker = ray_with_crashing_env
-    steps_per_task, n_tasks = 64, 2
-    batch = steps_per_task * n_tasks
-    config = (
+STEPS_PER_TASK, N_TASKS = 64, 2  # the MTPPO crash tests: a batch of 128 env steps an iteration
+
+
+def crash_once_mtppo_config() -> MTPPOConfig:
+    """MTPPO on [CrashOnce, DoorKey-5x5] with one remote env runner, whose sub-env 0 raises at its
+    step 100, i.e. in iteration 2."""
+    return (
         MTPPOConfig()
-        # Sub-env 0 of the env runner raises at its step 100, i.e. in iteration 2.
         .environment(crashing_env.ENV_NAME, env_config={"tasks": [crashing_env.CRASH_ID, "MiniGrid-DoorKey-5x5-v0"]})
         .rl_module(model_config={"method": "moore", "num_experts": 2})
-        .multitask(steps_per_task=steps_per_task, minibatch_size_per_task=32, eval_episodes_per_task=1)
+        .multitask(steps_per_task=STEPS_PER_TASK, minibatch_size_per_task=32, eval_episodes_per_task=1)
         .training(num_epochs=1)
-        .env_runners(num_env_runners=1)  # a remote env runner: the one restarted
+        .env_runners(num_env_runners=1)
+        .debugging(seed=0)
+    )
+
+
+def test_crashed_env_runner_is_restarted_and_training_goes_on(ray_with_crashing_env):
+    marker = ray_with_crashing_env
+    n_tasks, batch = N_TASKS, STEPS_PER_TASK * N_TASKS
+    config = (
+        crash_once_mtppo_config()
         .fault_tolerance(restart_failed_env_runners=True, delay_between_env_runner_restarts_s=0.0)
         # An iteration samples until it has a full batch, so the iteration during which the
         # runner restarts waits for it instead of training on nothing.
         .reporting(min_sample_timesteps_per_iteration=batch)
-        .debugging(seed=0)
     )
     algo = config.build_algo()
     try:
@@ -262,18 +271,9 @@ def test_crashed_env_runner_is_restarted_and_training_goes_on(ray_with_crashing_
 
 def test_failed_sub_env_is_recreated_in_its_env_runner(ray_with_crashing_env):
     marker = ray_with_crashing_env
-    steps_per_task, n_tasks = 64, 2
-    batch = steps_per_task * n_tasks
-    config = (
-        MTPPOConfig()
-        .environment(crashing_env.ENV_NAME, env_config={"tasks": [crashing_env.CRASH_ID, "MiniGrid-DoorKey-5x5-v0"]})
-        .rl_module(model_config={"method": "moore", "num_experts": 2})
-        .multitask(steps_per_task=steps_per_task, minibatch_size_per_task=32, eval_episodes_per_task=1)
-        .training(num_epochs=1)
-        .env_runners(num_env_runners=1)
-        .fault_tolerance(restart_failed_env_runners=True, restart_failed_sub_environments=True)
-        .debugging(seed=0)
-    )
+    batch = STEPS_PER_TASK * N_TASKS
+    config = crash_once_mtppo_config().fault_tolerance(
+        restart_failed_env_runners=True, restart_failed_sub_environments=True)
     algo = config.build_algo()
     try:
         first_pid = _runner_pids(algo)
