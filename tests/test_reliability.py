@@ -269,18 +269,23 @@ def test_crashed_env_runner_is_restarted_and_training_goes_on(ray_with_crashing_
         assert torch.equal(value, learner_state[key]), key
 
 
+def _train_through_a_crash(config, iterations: int) -> tuple[list[int], list[dict], list[int]]:
+    """(env runner pids before, the iterations' results, env runner pids after) of a fresh algorithm."""
+    algo = config.build_algo()
+    try:
+        first_pid = _runner_pids(algo)
+        results = [algo.train() for _ in range(iterations)]
+        return first_pid, results, _runner_pids(algo)
+    finally:
+        algo.stop()
+
+
 def test_failed_sub_env_is_recreated_in_its_env_runner(ray_with_crashing_env):
     marker = ray_with_crashing_env
     batch = STEPS_PER_TASK * N_TASKS
     config = crash_once_mtppo_config().fault_tolerance(
         restart_failed_env_runners=True, restart_failed_sub_environments=True)
-    algo = config.build_algo()
-    try:
-        first_pid = _runner_pids(algo)
-        results = [algo.train() for _ in range(3)]
-        runner_pid = _runner_pids(algo)
-    finally:
-        algo.stop()
+    first_pid, results, runner_pid = _train_through_a_crash(config, iterations=3)
 
     # The env crashed once, in that runner, which recreated its envs and was not itself restarted.
     assert marker.read_text().split() == [str(first_pid[0])]
@@ -308,13 +313,7 @@ def test_mtsac_keeps_training_through_an_env_runner_restart(ray_with_crashing_en
                            "batch_size_per_task": 8, "replay_capacity_per_task": 1000,
                            "evaluation_interval": None, "seed": 0})
     )
-    algo = config.build_algo()
-    try:
-        first_pid = _runner_pids(algo)
-        results = [algo.train() for _ in range(4)]
-        runner_pid = _runner_pids(algo)
-    finally:
-        algo.stop()
+    first_pid, results, runner_pid = _train_through_a_crash(config, iterations=4)
 
     assert marker.read_text().split() == [str(first_pid[0])]
     assert runner_pid != first_pid
