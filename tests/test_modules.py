@@ -236,6 +236,24 @@ def test_multi_head_forms_give_the_same_gradients():
     assert not any(p.grad.any() for p in head.heads[1].parameters())  # the unused head: zero gradient
 
 
+def test_network_sorts_rows_by_task_without_changing_values_or_gradients():
+    """MooreNetwork sorts an unsorted batch by task for its heads; each row still gets its own result."""
+    torch.manual_seed(0)
+    net = MooreNetwork(MLPExperts(2, 5, hidden=(16,)), 3, 2, NetworkConfig(method="moore", num_experts=2, head_hidden=8))
+    x = torch.randn(10, 5)
+    tid = torch.tensor([2, 0, 1, 2, 0, 0, 1, 2, 2, 0])
+    out = net(x, tid)
+    weights = torch.randn_like(out)
+    (out * weights).sum().backward()
+    batch_grads = [p.grad.clone() for p in net.parameters()]
+    net.zero_grad()
+    rows = torch.cat([net(x[i : i + 1], tid[i : i + 1]) for i in range(len(x))])  # one row at a time
+    (rows * weights).sum().backward()
+    torch.testing.assert_close(out, rows)
+    for batch_grad, p in zip(batch_grads, net.parameters()):
+        torch.testing.assert_close(batch_grad, p.grad)
+
+
 def test_single_head_shared_and_task_conditioned(minigrid_space):
     module = build(minigrid_space, method="moore", heads="single", num_experts=K)
     assert isinstance(module.actor.head, SingleHead) and isinstance(module.critic.head, SingleHead)

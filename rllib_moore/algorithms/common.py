@@ -41,6 +41,9 @@ def set_multitask_defaults(config: AlgorithmConfig) -> None:
     # Updates with a non-finite loss or gradient are skipped and counted (learners/
     # __all_modules__/num_nonfinite_updates); this many in a row stop the run (0: never).
     config.max_consecutive_nonfinite_updates = 20
+    # True turns RLlib's own check off: it tests every parameter's gradient with a host sync
+    # before each optimiser step. Our guard (algorithms/guards.py) skips such steps without one.
+    config.torch_skip_nan_gradients = True
 
 
 def balance_envs(config: AlgorithmConfig) -> int:

@@ -17,6 +17,11 @@ def _linears(head: nn.Module) -> list[nn.Linear]:
     return [head] if isinstance(head, nn.Linear) else [m for m in head if isinstance(m, nn.Linear)]
 
 
+def is_grouped(task_id: torch.Tensor) -> bool:
+    """Whether the task ids are in ascending order, each task's samples one contiguous run."""
+    return bool((task_id[1:] >= task_id[:-1]).all())
+
+
 class MultiHead(nn.Module):
     """One output function per task, chosen by each sample's task id.
 
@@ -33,9 +38,14 @@ class MultiHead(nn.Module):
         self.heads = nn.ModuleList(_mlp(in_dim, hidden, out_dim) for _ in range(num_tasks))
         self.out_dim = out_dim
 
+    @staticmethod
+    def groups_by_task(v: torch.Tensor) -> bool:
+        """Whether forward groups the samples by task (on the CPU) or runs every head on all."""
+        return v.device.type == "cpu"
+
     def forward(self, v: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
         """v [B, d], task_id [B] -> [B, out]."""
-        if v.device.type != "cpu":
+        if not self.groups_by_task(v):
             return self.forward_all_heads(v, task_id)
         return self.forward_grouped(v, task_id)
 
@@ -61,7 +71,7 @@ class MultiHead(nn.Module):
             )
         if not task_id.numel():
             return v.new_empty(0, self.out_dim)
-        if bool((task_id[1:] >= task_id[:-1]).all()):  # already grouped (the SAC replay's batches)
+        if is_grouped(task_id):  # e.g. the SAC replay's batches, or sorted by MooreNetwork
             return torch.cat([head(g) for head, g, n in zip(self.heads, torch.split(v, counts), counts) if n])
         order = torch.argsort(task_id, stable=True)
         groups = torch.split(v[order], counts)

@@ -12,7 +12,7 @@ import torch
 from torch import nn
 
 from rllib_moore.modules.gram_schmidt import gram_schmidt
-from rllib_moore.modules.heads import MultiHead, SingleHead
+from rllib_moore.modules.heads import MultiHead, SingleHead, is_grouped
 
 METHODS = ("moore", "moe", "mtppo", "mtsac")
 SINGLE_EXPERT_METHODS = ("mtppo", "mtsac")  # one expert, no task encoder
@@ -114,4 +114,10 @@ class MooreNetwork(nn.Module):
 
     def forward(self, x: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
         """[B, ...], [B] -> [B, out_dim]."""
+        if isinstance(self.head, MultiHead) and self.head.groups_by_task(x) and not is_grouped(task_id):
+            # Rows sorted by task at the input, so each head reads a contiguous slice: the sort's
+            # backward then runs on the [B, out] outputs, not on the [B, d] representations.
+            order = torch.argsort(task_id, stable=True)
+            out = self.head(self.representation(x[order], task_id[order]), task_id[order])
+            return out[torch.argsort(order)]
         return self.head(self.representation(x, task_id), task_id)
