@@ -236,6 +236,25 @@ def test_multi_head_forms_give_the_same_gradients():
     assert not any(p.grad.any() for p in head.heads[1].parameters())  # the unused head: zero gradient
 
 
+def test_conv_experts_agree_across_convolution_backends():
+    """A few rows run PyTorch's own convolution, many rows oneDNN's: the same values and gradients."""
+    from rllib_moore.modules.experts import NATIVE_CONV_MAX_ROWS
+
+    torch.manual_seed(0)
+    experts = ConvExperts(2, (3, 7, 7))
+    obs = torch.randint(0, 6, (NATIVE_CONV_MAX_ROWS + 8, 3, 7, 7)).float()
+    few = obs[:NATIVE_CONV_MAX_ROWS]
+    experts(few).square().sum().backward()
+    few_grads = [p.grad.clone() for p in experts.parameters()]
+    experts.zero_grad()
+    many = experts(obs)  # [20, 2, 1024]; only its first rows reach the loss
+    many[:NATIVE_CONV_MAX_ROWS].square().sum().backward()
+    torch.testing.assert_close(experts(few), many[:NATIVE_CONV_MAX_ROWS], rtol=1e-5, atol=1e-5)
+    for few_grad, p in zip(few_grads, experts.parameters()):
+        torch.testing.assert_close(few_grad, p.grad, rtol=1e-4, atol=1e-4)
+    assert torch.backends.mkldnn.enabled  # the backend switch does not leak out
+
+
 def test_network_sorts_rows_by_task_without_changing_values_or_gradients():
     """MooreNetwork sorts an unsorted batch by task for its heads; each row still gets its own result."""
     torch.manual_seed(0)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 import torch
 from torch import nn
 
@@ -30,8 +32,29 @@ class ConvExperts(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         """obs [B, 3, 7, 7] -> expert outputs [B, k, 1024]."""
-        h = self.net(obs)  # [B, 64k, 4, 4]
+        if obs.device.type == "cpu" and obs.shape[0] <= NATIVE_CONV_MAX_ROWS:
+            with _native_convolution():
+                h = self.net(obs)  # [B, 64k, 4, 4]
+        else:
+            h = self.net(obs)
         return h.reshape(h.shape[0], self.num_experts, self.out_dim)
+
+
+# oneDNN's CPU convolution has a fixed cost of ~0.2 ms a call: for the env runners' few rows
+# (one per task) PyTorch's own kernel is 1.5-2x faster. From 16 rows on, PyTorch's kernel takes
+# another path and is 2-3x slower than oneDNN (benchmarks/conv_backends.py, k = 2 and 4).
+NATIVE_CONV_MAX_ROWS = 12
+
+
+@contextmanager
+def _native_convolution():
+    """PyTorch's own convolution kernels instead of oneDNN's, inside the block."""
+    enabled = torch.backends.mkldnn.enabled
+    torch.backends.mkldnn.enabled = False
+    try:
+        yield
+    finally:
+        torch.backends.mkldnn.enabled = enabled
 
 
 class MLPExperts(nn.Module):
