@@ -26,6 +26,10 @@ def main() -> None:
     parser.add_argument("--local-mode", action="store_true", help="evaluation in the driver, after training")
     parser.add_argument("--num-cpus", type=int, default=2)
     parser.add_argument("--learner-threads", type=int, default=None, help="override the file's learner_num_threads")
+    parser.add_argument("--num-env-runners", type=int, default=None, help="sampling env runners (default: the file's)")
+    parser.add_argument("--restore", default=None,
+                        help="start from this checkpoint (of the same file): times late iterations, whose "
+                             "evaluation episodes are short")
     parser.add_argument("--out", required=True)
     args = parser.parse_args()
 
@@ -42,11 +46,15 @@ def main() -> None:
     config.debugging(seed=args.seed)
     if args.learner_threads:
         config.learner_num_threads = args.learner_threads
+    if args.num_env_runners is not None:
+        config.env_runners(num_env_runners=args.num_env_runners)
     iterations = args.iterations or spec.get("stop", {}).get("training_iteration", 100)
 
     ray.init(address="local", num_cpus=args.num_cpus, include_dashboard=False, log_to_driver=False)
     register_envs()
     algo = config.build_algo()
+    if args.restore:
+        algo.restore_from_path(Path(args.restore).resolve())
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     record = {
@@ -54,7 +62,8 @@ def main() -> None:
         "machine": {"cpus": args.num_cpus, "processor": platform.processor() or platform.machine(),
                     "torch": torch.__version__},
         "model_config": dict(config.model_config), "local_mode": args.local_mode,
-        "learner_num_threads": config.learner_num_threads, "iterations": [],
+        "learner_num_threads": config.learner_num_threads, "num_env_runners": config.num_env_runners,
+        "restored_from": args.restore, "iterations": [],
     }
     start = time.perf_counter()
     eval_steps = 0

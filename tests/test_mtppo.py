@@ -51,13 +51,18 @@ def test_advantages_are_standardised_per_task():
     adv = torch.randn(100, generator=gen) * torch.tensor([1.0] * 50 + [10.0] * 30 + [0.1] * 20) + task * 5
     mask = torch.ones(100, dtype=torch.bool)
     mask[-1] = False  # an artificial bootstrap row: not part of the statistics
-    out = standardize_per_task(adv, task, mask)
+    out = standardize_per_task(adv, task, mask, num_tasks=4)  # task 3 has no rows
     for t in range(3):
         rows = (task == t) & mask
         assert out[rows].mean().item() == pytest.approx(0.0, abs=1e-5)
         assert out[rows].std().item() == pytest.approx(1.0, abs=1e-4)
+    # The masked row is standardised with its task's statistics too.
+    torch.testing.assert_close(out[-1], (adv[-1] - adv[80:99].mean()) / adv[80:99].std())
     # per task, not over the batch: the task with a large scale does not shrink the others
     assert not torch.allclose(out, (adv - adv.mean()) / adv.std())
+    # A task with a single row keeps its advantage.
+    one = torch.tensor([0, 0, 0, 1])
+    assert standardize_per_task(adv[:4], one, None, num_tasks=2)[3] == adv[3]
 
 
 def _params(algo, net: str) -> list[torch.Tensor]:

@@ -115,27 +115,32 @@ class TaskNormalizedGAE(GeneralAdvantageEstimation):
 
     def __call__(self, *, rl_module, batch, episodes, **kwargs):
         batch = super().__call__(rl_module=rl_module, batch=batch, episodes=episodes, **kwargs)
-        for module_batch in batch.values():
+        for module_id, module_batch in batch.items():
             if Postprocessing.ADVANTAGES not in module_batch:
                 continue
             adv = module_batch[Postprocessing.ADVANTAGES]  # [N], already standardised overall
             task = module_batch[Columns.OBS][TASK_ID].long()
             mask = module_batch.get(Columns.LOSS_MASK)
-            module_batch[Postprocessing.ADVANTAGES] = standardize_per_task(adv, task, mask)
+            num_tasks = rl_module[module_id].unwrapped().num_tasks
+            module_batch[Postprocessing.ADVANTAGES] = standardize_per_task(adv, task, mask, num_tasks)
         return batch
 
 
-def standardize_per_task(adv: torch.Tensor, task: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
-    """(adv - mean_t) / max(std_t, 1e-4) with task t's own mean and std (masked rows excluded)."""
-    out = adv.clone()
-    valid = torch.ones_like(adv, dtype=torch.bool) if mask is None else mask.bool()
-    for t in torch.unique(task):
-        rows = (task == t) & valid
-        if rows.sum() < 2:
-            continue
-        a = adv[rows]
-        out[task == t] = (adv[task == t] - a.mean()) / a.std().clamp_min(1e-4)
-    return out
+def standardize_per_task(
+    adv: torch.Tensor, task: torch.Tensor, mask: torch.Tensor | None, num_tasks: int
+) -> torch.Tensor:
+    """(adv - mean_t) / max(std_t, 1e-4) with task t's own mean and std (masked rows excluded).
+
+    A task with fewer than 2 valid rows keeps its advantages. Per-task sums by index_add, so
+    no host sync and no loop over tasks.
+    """
+    weight = torch.ones_like(adv) if mask is None else mask.to(adv.dtype)  # [N], 0 for masked rows
+    count = adv.new_zeros(num_tasks).index_add_(0, task, weight)  # [T]
+    mean = adv.new_zeros(num_tasks).index_add_(0, task, adv * weight) / count.clamp_min(1)
+    centred = adv - mean[task]  # [N]
+    var = adv.new_zeros(num_tasks).index_add_(0, task, centred.square() * weight) / (count - 1).clamp_min(1)
+    normalised = centred / var.sqrt().clamp_min(1e-4)[task]
+    return torch.where((count >= 2)[task], normalised, adv)
 
 
 def expert_cosine_similarity(u: torch.Tensor) -> torch.Tensor:
