@@ -12,7 +12,7 @@ done
 ls $dst
 ckpt() { ls -d $src/*method=$1,seed=0_*/checkpoint_* | sort | tail -1; }
 out=${1:-docs/results/mt3_comparison}
-rm -rf $out && mkdir -p $out
+mkdir -p $out && rm -f $out/*.png $out/summary.md $out/moe_checkpoint.md  # the report's files; README.md and this script stay
 .venv/bin/rllib report $dst --out $out --marks 150000,300000,450000,600000 --checkpoint "$(ckpt moore)"
 .venv/bin/rllib report $dst --out /tmp/moe_ckpt_report --marks 600000 --checkpoint "$(ckpt moe)" > /dev/null
 sed -n '/^## Checkpoint/,$p' /tmp/moe_ckpt_report/summary.md > $out/moe_checkpoint.md
