@@ -166,6 +166,24 @@ def nan_config(max_in_a_row: int) -> MTPPOConfig:
     return cfg
 
 
+def test_a_checkpoint_with_non_fused_adam_restores_as_fused():
+    """Optimiser states written before the guard used found_inf (non-fused Adam) still train."""
+    algo = small_config().build_algo()
+    try:
+        algo.train()
+        learner = algo.learner_group._learner
+        state = learner.get_state()
+        for opt in state["optimizer"].values():
+            for group in opt["state"]["param_groups"]:
+                group.update(fused=False, foreach=None)  # what such a checkpoint holds
+        learner.set_state(state)
+        assert all(g["fused"] for optim in learner._optimizer_parameters for g in optim.param_groups)
+        result = algo.train()  # non-fused Adam would reject the guard's found_inf here
+        assert result["learners"]["__all_modules__"]["num_nonfinite_updates"] == 0
+    finally:
+        algo.stop()
+
+
 def test_nonfinite_updates_are_skipped_and_counted():
     ray.tune.register_env("nan-test", lambda c: make_multitask_env(c, "nan-test"))
     algo = nan_config(max_in_a_row=0).build_algo()

@@ -38,6 +38,18 @@ class NonFiniteUpdateGuard:
         self.metrics.log_value((ALL_MODULES, NUM_NONFINITE_UPDATES), found_inf, reduce="lifetime_sum")
         return grads
 
+    def _set_optimizer_state(self, state: dict) -> None:
+        """Restores the optimisers as fused Adam, whatever the checkpoint says.
+
+        An optimiser's state dict carries its param groups' options, `fused` among them; a
+        checkpoint written with non-fused Adam (before the guard used found_inf) would otherwise
+        turn the optimisers back into an Adam that rejects found_inf.
+        """
+        for opt in state.values():
+            for group in opt["state"].get("param_groups", []):
+                group.update(fused=True, foreach=False)
+        super()._set_optimizer_state(state)
+
     def after_gradient_based_update(self, *, timesteps) -> None:
         super().after_gradient_based_update(timesteps=timesteps)
         self._check_nonfinite_run()
