@@ -10,47 +10,55 @@ import numpy as np
 _EMPTY = (1, 0, 0)  # OBJECT_TO_IDX["empty"], no colour, no state
 _WALL = (2, 5, 0)  # a Wall() outside the grid: OBJECT_TO_IDX["wall"], COLOR_TO_IDX["grey"]
 _DOOR = 4  # OBJECT_TO_IDX["door"]; state 0 = open
+_UNSEEN = (0, 0, 0)  # a cell the agent cannot see: MiniGrid zeroes it
 
 
 def fast_gen_obs(env) -> dict:
     """MiniGridEnv.gen_obs, exactly, without building and rotating Grid objects.
 
-    MiniGrid builds a sub-grid, rotates it cell by cell and encodes it, which costs ~300 us
-    a step; this reads the same cells once and rotates with numpy. tests/test_envs.py checks
-    it against MiniGrid's own gen_obs on random rollouts of every task.
+    MiniGrid builds a sub-grid, rotates it cell by cell and encodes it, which costs ~200 us
+    a step; this reads the same cells once, in plain Python lists, and puts them in the view's
+    order with a cached permutation. tests/test_envs.py checks it against MiniGrid's own gen_obs
+    on random rollouts of every task.
     """
     n = env.agent_view_size
     top_x, top_y, _, _ = env.get_view_exts(n)
     grid = env.grid
     width, height, cells = grid.width, grid.height, grid.grid
-    columns = []  # [x][y] -> (type, colour, state), in world orientation
+    world = []  # the view's cells in world orientation, [x][y] flattened: (type, colour, state)
     for x in range(top_x, top_x + n):
         if 0 <= x < width:
-            columns.append([
-                (_EMPTY if (v := cells[y * width + x]) is None else v.encode())
-                if 0 <= y < height else _WALL
+            world.extend(
+                (_EMPTY if (v := cells[y * width + x]) is None else v.encode()) if 0 <= y < height else _WALL
                 for y in range(top_y, top_y + n)
-            ])
+            )
         else:
-            columns.append([_WALL] * n)
-    # Grid.rotate_left, applied agent_dir + 1 times, is a clockwise np.rot90 on [x, y].
-    enc = np.rot90(np.array(columns, dtype=np.uint8), -(env.agent_dir + 1), axes=(0, 1))
-    agent_x, agent_y = n // 2, n - 1
-    if env.see_through_walls:
-        image = np.ascontiguousarray(enc)
-    else:
+            world.extend([_WALL] * n)
+    view = [world[k] for k in _rotation(n, env.agent_dir)]  # [i][j] flattened, as the agent sees it
+    agent = (n // 2) * n + n - 1  # the agent's cell (n // 2, n - 1)
+    if not env.see_through_walls:
         # Only walls and closed doors hide what lies behind them (WorldObj.see_behind).
-        opaque = (enc[:, :, 0] == _WALL[0]) | ((enc[:, :, 0] == _DOOR) & (enc[:, :, 2] != 0))
-        mask = _visibility(opaque.tobytes(), n, agent_x, agent_y)
-        image = enc * mask[:, :, None]
-    image[agent_x, agent_y] = env.carrying.encode() if env.carrying else _EMPTY
+        opaque = bytes(t == _WALL[0] or (t == _DOOR and state != 0) for t, _, state in view)
+        seen = _visibility(opaque, n, n // 2, n - 1)
+        view = [cell if visible else _UNSEEN for cell, visible in zip(view, seen)]
+    view[agent] = env.carrying.encode() if env.carrying else _EMPTY
+    image = np.frombuffer(bytearray(b for cell in view for b in cell), dtype=np.uint8).reshape(n, n, 3)
     return {"image": image, "direction": env.agent_dir, "mission": env.mission}
 
 
+@functools.lru_cache(maxsize=None)
+def _rotation(n: int, agent_dir: int) -> list[int]:
+    """For each view cell [i][j] (flattened), its index in the world-oriented [x][y] list.
+
+    Grid.rotate_left, applied agent_dir + 1 times, is a clockwise np.rot90 on [x, y].
+    """
+    return np.rot90(np.arange(n * n).reshape(n, n), -(agent_dir + 1), axes=(0, 1)).ravel().tolist()
+
+
 @functools.lru_cache(maxsize=1 << 16)
-def _visibility(opaque_bytes: bytes, n: int, agent_x: int, agent_y: int) -> np.ndarray:
-    """Grid.process_vis on an [x, y] opacity table: which cells the agent sees (cached)."""
-    opaque = np.frombuffer(opaque_bytes, dtype=bool).reshape(n, n).tolist()
+def _visibility(opaque_bytes: bytes, n: int, agent_x: int, agent_y: int) -> tuple[bool, ...]:
+    """Grid.process_vis on an [i][j] opacity table (flattened): which cells the agent sees (cached)."""
+    opaque = [list(opaque_bytes[i * n : (i + 1) * n]) for i in range(n)]
     mask = [[False] * n for _ in range(n)]
     mask[agent_x][agent_y] = True
     for j in reversed(range(n)):
@@ -68,9 +76,7 @@ def _visibility(opaque_bytes: bytes, n: int, agent_x: int, agent_y: int) -> np.n
             if j > 0:
                 mask[i - 1][j - 1] = True
                 mask[i][j - 1] = True
-    mask = np.array(mask, dtype=np.uint8)
-    mask.flags.writeable = False
-    return mask
+    return tuple(visible for column in mask for visible in column)
 
 
 class MiniGridImage(gym.ObservationWrapper):
