@@ -48,7 +48,10 @@ NATIVE_CONV_MAX_ROWS = 12
 
 @contextmanager
 def _native_convolution():
-    """PyTorch's own convolution kernels instead of oneDNN's, inside the block."""
+    """PyTorch's own convolution kernels instead of oneDNN's, inside the block.
+
+    The switch is process-wide; an RLlib env runner or learner runs its forward passes one at a time.
+    """
     enabled = torch.backends.mkldnn.enabled
     torch.backends.mkldnn.enabled = False
     try:
