@@ -60,6 +60,13 @@ def test_pcgrad_mean_projects_shared_entries_and_keeps_task_specific_ones():
     assert torch.allclose(out, torch.tensor([(0.75 - 0.6) / 2, (0.75 + 1.2) / 2, 3.0 / 2, 5.0 / 2]))
 
 
+def test_pcgrad_mean_leaves_out_a_task_the_minibatch_lacks():
+    """A task without rows has a zero gradient: the mean is over the present tasks, as without it."""
+    grads = torch.tensor([[1.0, 0.5, 3.0, 0.0], [0.0, 0.0, 0.0, 0.0], [-1.0, 1.0, 0.0, 5.0]])
+    out = pcgrad_mean(grads, torch.Generator().manual_seed(0), present=torch.tensor([True, False, True]))
+    torch.testing.assert_close(out, pcgrad_mean(grads[[0, 2]], torch.Generator().manual_seed(0)))
+
+
 def _fixed_minibatch(module, n_per_task: int = 20) -> dict:
     """A hand-made MiniGrid-shaped minibatch of the 3 tasks, with logp near the current policy's."""
     gen = torch.Generator().manual_seed(0)
@@ -92,16 +99,18 @@ def _loss(learner, batch: dict) -> torch.Tensor:
     return learner.compute_losses(fwd_out={MID: fwd_out}, batch={MID: batch})
 
 
-def test_pcgrad_gradient_is_the_mean_of_the_projected_task_gradients():
+@pytest.mark.parametrize("tasks", [(0, 1, 2), (0, 2)])  # all tasks; a minibatch without task 1's rows
+def test_pcgrad_gradient_is_the_mean_of_the_projected_task_gradients(tasks):
     algo = small_config(pcgrad=True).build_algo()
     try:
         learner = algo.learner_group._learner
         module = learner.module[MID]
         batch = _fixed_minibatch(module)
+        batch = _rows(batch, torch.isin(batch[Columns.OBS][TASK_ID], torch.tensor(tasks)))
         # Each task's gradient from a batch of that task's rows alone (its loss is the plain PPO loss).
         nets = {name: list(getattr(module, name).parameters()) for name in ("actor", "critic")}
         task_grads = {name: [] for name in nets}
-        for t in range(3):
+        for t in tasks:
             loss = _loss(learner, _rows(batch, batch[Columns.OBS][TASK_ID] == t))[MID]
             for name, params in nets.items():
                 grads = torch.autograd.grad(loss, params, retain_graph=True, allow_unused=True)
@@ -114,12 +123,12 @@ def test_pcgrad_gradient_is_the_mean_of_the_projected_task_gradients():
         gen.set_state(learner._pcgrad_generator.get_state())  # the learner's projection order
         got = learner.compute_gradients(_loss(learner, batch))
         for name, params in nets.items():  # actor first, then critic, as the learner draws the orders
-            flat = torch.stack(task_grads[name])  # [3, P]
+            flat = torch.stack(task_grads[name])  # [len(tasks), P]
             expected = pcgrad_mean(flat, gen)
-            learner_grad = torch.cat([got[p].flatten() for p in params])
+            learner_grad = torch.cat([got.get(p, torch.zeros_like(p)).flatten() for p in params])  # an absent task's head: none
             assert torch.allclose(learner_grad, expected, rtol=1e-4, atol=1e-7), name
-            # the tasks conflict on this minibatch: PCGrad changed the plain mean of the task gradients
-            assert not torch.allclose(expected, flat.mean(0), rtol=1e-3, atol=1e-6), name
+            if len(tasks) == 3:  # the three tasks conflict on this minibatch: PCGrad changed the plain mean
+                assert not torch.allclose(expected, flat.mean(0), rtol=1e-3, atol=1e-6), name
     finally:
         algo.stop()
 

@@ -182,6 +182,7 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
             self._learner_connector.append(TaskNormalizedGAE(gamma=self.config.gamma, lambda_=self.config.lambda_))
         # PCGrad: each module's per-task losses of the current minibatch, and the projection order's RNG.
         self._task_losses: dict[str, list[torch.Tensor]] = {}
+        self._task_present: dict[str, torch.Tensor] = {}  # [T] bool: the tasks with rows in the minibatch
         self._pcgrad_generator = torch.Generator().manual_seed(self.config.seed or 0)
 
     @override(PPOTorchLearner)
@@ -273,14 +274,19 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
         if not config.pcgrad:
             return reduced_loss(mean)
         # PCGrad: the same loss restricted to each task's rows; compute_gradients combines them.
+        # Every task of the set gets a loss (0, with zero gradient, where a minibatch has none of
+        # its rows), so the split needs no host sync; _task_present says which tasks count.
         task = batch[Columns.OBS][TASK_ID].long()
 
-        def task_mean(t: torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:
+        def task_mean(t: int) -> Callable[[torch.Tensor], torch.Tensor]:
             rows = mask & (task == t)
-            return lambda x: x[rows].mean()
+            return lambda x: torch.where(rows, x, 0.0).sum() / rows.sum().clamp_min(1)
 
-        self._task_losses[module_id] = [reduced_loss(task_mean(t)) for t in torch.unique(task[mask])]
-        return torch.stack(self._task_losses[module_id]).mean()
+        num_tasks = module.num_tasks
+        self._task_losses[module_id] = [reduced_loss(task_mean(t)) for t in range(num_tasks)]
+        rows_per_task = torch.zeros(num_tasks, device=task.device).index_add_(0, task, mask.float())  # [T]
+        present = self._task_present[module_id] = rows_per_task > 0
+        return (torch.stack(self._task_losses[module_id]) * present).sum() / present.sum()
 
     @override(PPOTorchLearner)
     def compute_gradients(self, loss_per_module, **kwargs):
@@ -306,12 +312,13 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
                 torch.autograd.grad(loss, params, retain_graph=True, allow_unused=True) for loss in task_losses
             ]
             by_ref = dict(zip(refs, zip(*per_task)))  # param ref -> its T task gradients
+            present = self._task_present[module_id]
             for optim in optims:
-                grads.update(self._pcgrad_network({ref: by_ref[ref] for ref in self._optimizer_parameters[optim]}))
-        self._task_losses = {}
+                grads.update(self._pcgrad_network({ref: by_ref[ref] for ref in self._optimizer_parameters[optim]}, present))
+        self._task_losses, self._task_present = {}, {}
         return grads
 
-    def _pcgrad_network(self, task_grads: dict[Any, tuple]) -> dict[Any, torch.Tensor]:
+    def _pcgrad_network(self, task_grads: dict[Any, tuple], present: torch.Tensor) -> dict[Any, torch.Tensor]:
         """{param ref: its T task gradients} of one network -> {param ref: gradient}; {} if no task reaches it."""
         reached = {ref: g for ref, g in task_grads.items() if any(t is not None for t in g)}
         if not reached:
@@ -321,7 +328,7 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
             torch.cat([(g if g is not None else torch.zeros_like(p)).flatten() for p, g in zip(params, of_task)])
             for of_task in zip(*reached.values())
         ])
-        update = pcgrad_mean(flat, self._pcgrad_generator)  # [P]
+        update = pcgrad_mean(flat, self._pcgrad_generator, present)  # [P]
         chunks = torch.split(update, [p.numel() for p in params])
         return {ref: chunk.view_as(p) for ref, p, chunk in zip(reached, params, chunks)}
 

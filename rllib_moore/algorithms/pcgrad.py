@@ -23,8 +23,13 @@ def project_conflicting(grads: list[torch.Tensor], generator: torch.Generator | 
     return projected
 
 
-def pcgrad_mean(task_grads: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+def pcgrad_mean(
+    task_grads: torch.Tensor, generator: torch.Generator | None = None, present: torch.Tensor | None = None
+) -> torch.Tensor:
     """[T, P] task gradients -> [P]: the mean over tasks after PCGrad on the shared entries.
+
+    present [T] bool: the tasks the minibatch has (default: all). An absent task's gradient is
+    zero, so it projects nothing and nothing is projected onto it; the mean is over the present.
 
     Entries that only one task's gradient reaches (its own output head, its column of the task
     encoder) are task-specific: they keep that task's gradient (/ T), as in Yu et al., who apply
@@ -32,6 +37,7 @@ def pcgrad_mean(task_grads: torch.Tensor, generator: torch.Generator | None = No
     of g_j to task j's head, scaling its step by 1 + sum_i |c_ij|. The dot products are the same
     either way (heads are disjoint); the norms ||g_j|| are those of the shared part.
     """
+    num_present = len(task_grads) if present is None else present.sum()
     shared = (task_grads != 0).sum(0) > 1  # [P]
     projected = project_conflicting(list(task_grads * shared), generator)  # T x [P], zero off `shared`
-    return torch.where(shared, torch.stack(projected).mean(0), task_grads.mean(0))
+    return torch.where(shared, torch.stack(projected).sum(0), task_grads.sum(0)) / num_present
