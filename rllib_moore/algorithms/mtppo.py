@@ -135,12 +135,17 @@ def standardize_per_task(
     no host sync and no loop over tasks.
     """
     weight = torch.ones_like(adv) if mask is None else mask.to(adv.dtype)  # [N], 0 for masked rows
-    count = adv.new_zeros(num_tasks).index_add_(0, task, weight)  # [T]
+    count = rows_per_task(task, weight, num_tasks)  # [T]
     mean = adv.new_zeros(num_tasks).index_add_(0, task, adv * weight) / count.clamp_min(1)
     centred = adv - mean[task]  # [N]
     var = adv.new_zeros(num_tasks).index_add_(0, task, centred.square() * weight) / (count - 1).clamp_min(1)
     normalised = centred / var.sqrt().clamp_min(1e-4)[task]
     return torch.where((count >= 2)[task], normalised, adv)
+
+
+def rows_per_task(task: torch.Tensor, weight: torch.Tensor, num_tasks: int) -> torch.Tensor:
+    """The weighted row count of every task, [N] -> [T] (index_add: no host sync)."""
+    return weight.new_zeros(num_tasks).index_add_(0, task, weight)
 
 
 def expert_cosine_similarity(u: torch.Tensor) -> torch.Tensor:
@@ -277,15 +282,14 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
         # Every task of the set gets a loss (0, with zero gradient, where a minibatch has none of
         # its rows), so the split needs no host sync; _task_present says which tasks count.
         task = batch[Columns.OBS][TASK_ID].long()
+        count = rows_per_task(task, mask.float(), module.num_tasks)  # [T]
 
         def task_mean(t: int) -> Callable[[torch.Tensor], torch.Tensor]:
             rows = mask & (task == t)
-            return lambda x: torch.where(rows, x, 0.0).sum() / rows.sum().clamp_min(1)
+            return lambda x: torch.where(rows, x, 0.0).sum() / count[t].clamp_min(1)
 
-        num_tasks = module.num_tasks
-        self._task_losses[module_id] = [reduced_loss(task_mean(t)) for t in range(num_tasks)]
-        rows_per_task = torch.zeros(num_tasks, device=task.device).index_add_(0, task, mask.float())  # [T]
-        present = self._task_present[module_id] = rows_per_task > 0
+        self._task_losses[module_id] = [reduced_loss(task_mean(t)) for t in range(module.num_tasks)]
+        present = self._task_present[module_id] = count > 0
         return (torch.stack(self._task_losses[module_id]) * present).sum() / present.sum()
 
     @override(PPOTorchLearner)
