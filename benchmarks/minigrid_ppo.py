@@ -27,6 +27,8 @@ def main() -> None:
     parser.add_argument("--num-cpus", type=int, default=2)
     parser.add_argument("--learner-threads", type=int, default=None, help="override the file's learner_num_threads")
     parser.add_argument("--num-env-runners", type=int, default=None, help="sampling env runners (default: the file's)")
+    parser.add_argument("--num-learners", type=int, default=None,
+                        help="RLlib learners, one CPU and --learner-threads threads each (default: the file's)")
     parser.add_argument("--restore", default=None,
                         help="start from this checkpoint (of the same file): times late iterations, whose "
                              "evaluation episodes are short")
@@ -48,6 +50,8 @@ def main() -> None:
         config.learner_num_threads = args.learner_threads
     if args.num_env_runners is not None:
         config.env_runners(num_env_runners=args.num_env_runners)
+    if args.num_learners is not None:
+        config.learners(num_learners=args.num_learners)
     iterations = args.iterations or spec.get("stop", {}).get("training_iteration", 100)
 
     ray.init(address="local", num_cpus=args.num_cpus, include_dashboard=False, log_to_driver=False)
@@ -63,6 +67,7 @@ def main() -> None:
                     "torch": torch.__version__},
         "model_config": dict(config.model_config), "local_mode": args.local_mode,
         "learner_num_threads": config.learner_num_threads, "num_env_runners": config.num_env_runners,
+        "num_learners": config.num_learners,
         "restored_from": args.restore, "iterations": [],
     }
     start = time.perf_counter()

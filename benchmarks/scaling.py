@@ -1,11 +1,13 @@
 """Scaling on this machine: sampling with 1 and 2 env runners (MT10, MT7), and one training
-iteration with 1 and 2 CPU learners (MTSAC on MT10; MTPPO runs one learner). Writes JSON.
+iteration with 1 and 2 CPU learners (MTSAC on MT10, MTPPO on MT3). Writes JSON.
 
     python benchmarks/scaling.py --out benchmarks/results/scaling.json
 
 Medians over interleaved rounds. Env runners sample with the policy in the loop, each with one
 sub-env per task; the rate counts the env steps of all runners over the wall-clock of the round.
-Learners are RLlib's distributed learners (torch DDP over gloo), one CPU and one torch thread each.
+Learners are RLlib's distributed learners (gloo; MTSAC through torch DDP, MTPPO averaging its own
+gradients), one CPU and one torch thread each; one learner runs in the driver, with one torch
+thread, and for MTPPO also with two (what a 2-core machine would otherwise use).
 """
 
 from __future__ import annotations
@@ -94,8 +96,10 @@ def main() -> None:
             "ratio": statistics.median(two) / statistics.median(one), "all_1": one, "all_2": two,
         }
     learners = {
-        "MT10 MTSAC iteration (20 vector steps, 20 updates of 1280)": lambda n: sac_config(
-            num_learners=n, num_cpus_per_learner=1, learner_num_threads=1, learning_starts_per_task=1),
+        "MT10 MTSAC iteration (20 vector steps, 20 updates of 1280)": lambda n, threads=1: sac_config(
+            num_learners=n, num_cpus_per_learner=1, learner_num_threads=threads, learning_starts_per_task=1),
+        "MT3 MTPPO iteration (2000 vector steps, 64 minibatches of 768)": lambda n, threads=1: ppo_config(
+            "minigrid/MT3", 2, num_learners=n, num_cpus_per_learner=1, learner_num_threads=threads),
     }
     for name, make in learners.items():
         times = {n: iteration_times(make(n), args.rounds) for n in (0, 2)}  # 0: one learner in the driver
@@ -104,6 +108,12 @@ def main() -> None:
             "speedup": statistics.median(times[0]) / statistics.median(times[2]),
             "all_1": times[0], "all_2": times[2],
         }
+        if name.startswith("MT3"):
+            two_threads = iteration_times(make(0, threads=2), args.rounds)
+            results["learners"][name] |= {
+                "s_1_learner_2_threads": statistics.median(two_threads), "all_1_2_threads": two_threads,
+                "speedup_over_2_threads": statistics.median(two_threads) / statistics.median(times[2]),
+            }
     ray.shutdown()
     with open(args.out, "w") as f:
         json.dump(results, f, indent=2)

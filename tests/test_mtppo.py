@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import copy
+
 import gymnasium as gym
 import numpy as np
 import pytest
 import ray.tune
 import torch
+from ray.rllib.connectors.learner import GeneralAdvantageEstimation
+from ray.rllib.core.columns import Columns
+from ray.rllib.evaluation.postprocessing import Postprocessing
 
 from rllib_moore.algorithms import MTPPO, MTPPOConfig
 from rllib_moore.algorithms.mtppo import standardize_per_task
@@ -63,6 +68,31 @@ def test_advantages_are_standardised_per_task():
     # A task with a single row keeps its advantage.
     one = torch.tensor([0, 0, 0, 1])
     assert standardize_per_task(adv[:4], one, None, num_tasks=2)[3] == adv[3]
+
+
+def test_task_normalised_gae_is_rllibs_gae_standardised_per_task():
+    """Our connector standardises raw advantages per task; RLlib's GAE then per task gives the same."""
+    algo = small_config().build_algo()
+    try:
+        learner = algo.learner_group._learner
+        ours = learner._learner_connector
+        rllibs = copy.deepcopy(ours)
+        rllibs.remove("TaskNormalizedGAE")
+        rllibs.append(GeneralAdvantageEstimation(gamma=algo.config.gamma, lambda_=algo.config.lambda_))
+        episodes = algo.env_runner.sample(num_timesteps=3 * 64)
+        batches = [
+            pipeline(rl_module=learner.module, batch={}, episodes=copy.deepcopy(episodes), shared_data={},
+                     metrics=learner.metrics)["default_policy"]
+            for pipeline in (ours, rllibs)
+        ]
+        ours_batch, rllib_batch = batches
+        task, mask = rllib_batch[Columns.OBS][TASK_ID].long(), rllib_batch[Columns.LOSS_MASK]
+        expected = standardize_per_task(rllib_batch[Postprocessing.ADVANTAGES], task, mask, num_tasks=3)
+        torch.testing.assert_close(ours_batch[Postprocessing.ADVANTAGES], expected, atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(ours_batch[Postprocessing.VALUE_TARGETS], rllib_batch[Postprocessing.VALUE_TARGETS])
+        assert len(torch.unique(task)) == 3 and not mask.all()  # every task, and bootstrap rows
+    finally:
+        algo.stop()
 
 
 def _params(algo, net: str) -> list[torch.Tensor]:

@@ -17,7 +17,11 @@ import pytest
 import torch
 from ray.rllib.core import DEFAULT_MODULE_ID
 
+from ray.rllib.policy.sample_batch import MultiAgentBatch, SampleBatch
+from ray.rllib.utils.numpy import convert_to_numpy
+
 from rllib_moore.algorithms import MTPPOConfig, MTSACConfig
+from rllib_moore.algorithms.mtppo import standardize_per_task
 
 pytestmark = pytest.mark.usefixtures("ray_local")
 SAC_SMALL = {"learning_starts_per_task": 10, "steps_per_iteration": 20, "batch_size_per_task": 8,
@@ -69,9 +73,71 @@ def test_mtsac_two_learners_split_the_batch_and_stay_in_sync():
         sac_config(num_learners=3).validate()
 
 
-def test_mtppo_several_learners_is_a_clear_error():
-    cfg = MTPPOConfig().environment("minigrid/MT3").learners(num_learners=2)
-    with pytest.raises(ValueError, match="MTPPO runs one learner"):
+def ppo_config(**overrides) -> MTPPOConfig:
+    cfg = (MTPPOConfig().environment("minigrid/MT3").rl_module(model_config={"method": "moore", "num_experts": 2})
+           .multitask(steps_per_task=32, minibatch_size_per_task=32).debugging(seed=0))
+    return cfg.update_from_dict({"evaluation_interval": None, "num_cpus_per_learner": 1, "learner_num_threads": 1,
+                                 **overrides})
+
+
+@pytest.mark.parametrize("pcgrad", [False, True], ids=["mtppo", "pcgrad"])
+def test_mtppo_two_learners_update_as_one(pcgrad):
+    """The same train batch, one minibatch: two learners (half each) make the one learner's update."""
+    one = ppo_config(pcgrad=pcgrad).build_algo()
+    try:
+        learner = one.learner_group._learner
+        episodes = one.env_runner.sample(num_timesteps=3 * 32)
+        rows = learner._learner_connector(rl_module=learner.module, batch={}, episodes=episodes, shared_data={},
+                                          metrics=learner.metrics)[DEFAULT_MODULE_ID]
+        rows = SampleBatch(convert_to_numpy(rows))  # GAE and per-task advantages done, bootstrap rows masked
+        n = len(rows) // 2 * 2
+        batch = MultiAgentBatch({DEFAULT_MODULE_ID: rows[:n]}, env_steps=n)
+        before = learner_weights(one)[0]
+        one.learner_group.update(batch=batch, num_epochs=1, minibatch_size=n, shuffle_batch_per_epoch=False)
+        after_one = learner_weights(one)[0]
+    finally:
+        one.stop()
+    two = ppo_config(pcgrad=pcgrad, num_learners=2).build_algo()
+    try:
+        assert all(torch.equal(before[k], v) for k, v in learner_weights(two)[0].items())
+        two.learner_group.update(batch=batch, num_epochs=1, minibatch_size=n // 2, shuffle_batch_per_epoch=False)
+        assert_learners_identical(two)
+        after_two = learner_weights(two)[0]
+        for name in ("actor", "critic"):  # both trained (Adam's first step moves by lr = 1e-3)
+            assert any((after_one[k] - before[k]).abs().max() > 5e-4 for k in before if k.startswith(name))
+        for k in before:
+            torch.testing.assert_close(after_two[k], after_one[k], atol=1e-5, rtol=0)
+        # A whole iteration from episodes (sampled in the driver, sharded by RLlib) keeps them in sync.
+        result = two.train()
+        assert np.isfinite(result["learners"][DEFAULT_MODULE_ID]["policy_loss"])
+        assert_learners_identical(two)
+    finally:
+        two.stop()
+
+
+def _standardise_on_half(rank: int, init: str, adv, task, mask, out) -> None:
+    torch.distributed.init_process_group("gloo", init_method=init, rank=rank, world_size=2)
+    half = slice(rank * len(adv) // 2, (rank + 1) * len(adv) // 2)
+    out[half] = standardize_per_task(adv[half], task[half], mask[half], num_tasks=4)
+    torch.distributed.destroy_process_group()
+
+
+def test_per_task_advantage_statistics_span_every_learner(tmp_path):
+    """Two real gloo processes with half the rows each get the one-process standardisation."""
+    gen = torch.Generator().manual_seed(0)
+    task = torch.randint(0, 3, (200,), generator=gen)
+    adv = torch.randn(200, generator=gen) * (1 + 5 * task) + task
+    task[:100] = torch.where(task[:100] == 2, 0, task[:100])  # task 2 only in the second half
+    mask = torch.rand(200, generator=gen) > 0.1
+    out = torch.zeros(200).share_memory_()
+    torch.multiprocessing.spawn(_standardise_on_half, args=(f"file://{tmp_path}/pg", adv, task, mask, out), nprocs=2)
+    torch.testing.assert_close(out, standardize_per_task(adv, task, mask, num_tasks=4))
+    assert not torch.allclose(out[:100], standardize_per_task(adv[:100], task[:100], mask[:100], num_tasks=4))
+
+
+def test_mtppo_learner_count_that_cannot_split_the_batch_is_a_clear_error():
+    cfg = MTPPOConfig().environment("minigrid/MT3").learners(num_learners=5)
+    with pytest.raises(ValueError, match="minibatch of 768 rows cannot be split into equal shares"):
         cfg.validate()
 
 

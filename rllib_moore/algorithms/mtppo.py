@@ -22,13 +22,19 @@ from typing import Any, Callable
 import torch
 from ray.rllib.algorithms.ppo import PPO, PPOConfig
 from ray.rllib.algorithms.ppo.torch.ppo_torch_learner import PPOTorchLearner
-from ray.rllib.connectors.learner import GeneralAdvantageEstimation
+from ray.rllib.connectors.connector_v2 import ConnectorV2
 from ray.rllib.core.columns import Columns
+from ray.rllib.core.rl_module.apis import ValueFunctionAPI
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 from ray.rllib.evaluation.postprocessing import Postprocessing
 from ray.rllib.utils.annotations import override
+from ray.rllib.utils.numpy import convert_to_numpy
+from ray.rllib.utils.postprocessing.value_predictions import compute_value_targets
 
 from rllib_moore.algorithms.common import MultiTaskConfigMixin, balance_envs, set_multitask_defaults
+from rllib_moore.algorithms.distributed import (
+    average_over_learners, broadcast_from_first_learner, max_over_learners, num_learner_processes, sum_over_learners,
+)
 from rllib_moore.algorithms.guards import NonFiniteUpdateGuard
 from rllib_moore.algorithms.pcgrad import pcgrad_mean
 from rllib_moore.envs.multitask import OBS, TASK_ID
@@ -93,36 +99,58 @@ class MTPPOConfig(MultiTaskConfigMixin, PPOConfig):
     def validate(self) -> None:
         # Derive the batch sizes from the task count: equal samples per task.
         if self.env is not None and not self.in_evaluation:
-            if self.num_learners > 1:
-                raise ValueError(
-                    f"num_learners={self.num_learners}: MTPPO runs one learner (its critic trains for fewer "
-                    f"epochs than the actor, which torch DDP cannot sync); use num_learners 0 or 1 "
-                    f"(one GPU: num_gpus_per_learner 1), or MTSAC for several learners")
             n = balance_envs(self)
-            runners = max(1, self.num_env_runners)
+            runners, learners = max(1, self.num_env_runners), max(1, self.num_learners)
+            for name, rows in (("train batch", self.steps_per_task * n), ("minibatch", self.minibatch_size_per_task * n)):
+                if rows % learners:
+                    raise ValueError(
+                        f"the {name} of {rows} rows cannot be split into equal shares for num_learners="
+                        f"{self.num_learners}; use a num_learners that divides {rows}")
             # An iteration trains on a full batch, also while an env runner restarts.
             self.min_sample_timesteps_per_iteration = self.steps_per_task * n
-            self.train_batch_size_per_learner = self.steps_per_task * n // max(1, self.num_learners)
-            self.minibatch_size = self.minibatch_size_per_task * n // max(1, self.num_learners)
+            self.train_batch_size_per_learner = self.steps_per_task * n // learners
+            self.minibatch_size = self.minibatch_size_per_task * n // learners
             self.rollout_fragment_length = self.steps_per_task * n // (
                 runners * self.num_envs_per_env_runner
             ) or 1
         super().validate()
 
 
-class TaskNormalizedGAE(GeneralAdvantageEstimation):
-    """RLlib's GAE, then advantages standardised within each task (the authors' MTPPO)."""
+class TaskNormalizedGAE(ConnectorV2):
+    """GAE value targets, and advantages standardised within each task (the authors' MTPPO).
+
+    The value targets are RLlib's (`compute_value_targets`, on the batch with the extra
+    bootstrap timestep of AddOneTsToEpisodesAndTruncate, as RLlib's GeneralAdvantageEstimation
+    uses). RLlib's connector then standardises over the whole batch; this one standardises each
+    task's raw advantages with that task's mean and std over every learner's rows, so several
+    learners compute what one learner does.
+    """
+
+    def __init__(self, input_observation_space=None, input_action_space=None, *, gamma: float, lambda_: float):
+        super().__init__(input_observation_space, input_action_space)
+        self.gamma, self.lambda_ = gamma, lambda_
 
     def __call__(self, *, rl_module, batch, episodes, **kwargs):
-        batch = super().__call__(rl_module=rl_module, batch=batch, episodes=episodes, **kwargs)
         for module_id, module_batch in batch.items():
-            if Postprocessing.ADVANTAGES not in module_batch:
+            module = rl_module[module_id]
+            if not isinstance(module, ValueFunctionAPI):
                 continue
-            adv = module_batch[Postprocessing.ADVANTAGES]  # [N], already standardised overall
+            with torch.no_grad():
+                values = module.compute_values(module_batch)  # [N], the bootstrap rows included
+            targets = compute_value_targets(
+                values=convert_to_numpy(values),
+                rewards=convert_to_numpy(module_batch[Columns.REWARDS]),
+                terminateds=convert_to_numpy(module_batch[Columns.TERMINATEDS]),
+                truncateds=convert_to_numpy(module_batch[Columns.TRUNCATEDS]),
+                gamma=self.gamma,
+                lambda_=self.lambda_,
+            )
+            targets = torch.as_tensor(targets, dtype=values.dtype, device=values.device)  # [N]
             task = module_batch[Columns.OBS][TASK_ID].long()
-            mask = module_batch.get(Columns.LOSS_MASK)
-            num_tasks = rl_module[module_id].unwrapped().num_tasks
-            module_batch[Postprocessing.ADVANTAGES] = standardize_per_task(adv, task, mask, num_tasks)
+            module_batch[Postprocessing.ADVANTAGES] = standardize_per_task(
+                targets - values, task, module_batch.get(Columns.LOSS_MASK), module.unwrapped().num_tasks
+            )
+            module_batch[Postprocessing.VALUE_TARGETS] = targets
         return batch
 
 
@@ -131,14 +159,15 @@ def standardize_per_task(
 ) -> torch.Tensor:
     """(adv - mean_t) / max(std_t, 1e-4) with task t's own mean and std (masked rows excluded).
 
-    A task with fewer than 2 valid rows keeps its advantages. Per-task sums by index_add, so
-    no host sync and no loop over tasks.
+    The statistics are over every learner's rows. A task with fewer than 2 valid rows keeps its
+    advantages. Per-task sums by index_add, so no host sync and no loop over tasks.
     """
     weight = torch.ones_like(adv) if mask is None else mask.to(adv.dtype)  # [N], 0 for masked rows
-    count = rows_per_task(task, weight, num_tasks)  # [T]
-    mean = adv.new_zeros(num_tasks).index_add_(0, task, adv * weight) / count.clamp_min(1)
+    count = sum_over_learners(rows_per_task(task, weight, num_tasks))  # [T]
+    mean = sum_over_learners(adv.new_zeros(num_tasks).index_add_(0, task, adv * weight)) / count.clamp_min(1)
     centred = adv - mean[task]  # [N]
-    var = adv.new_zeros(num_tasks).index_add_(0, task, centred.square() * weight) / (count - 1).clamp_min(1)
+    var = sum_over_learners(adv.new_zeros(num_tasks).index_add_(0, task, centred.square() * weight))
+    var = var / (count - 1).clamp_min(1)
     normalised = centred / var.sqrt().clamp_min(1e-4)[task]
     return torch.where((count >= 2)[task], normalised, adv)
 
@@ -175,7 +204,13 @@ def _expert_cosine_rows(net: MooreNetwork, batch: dict[str, Any]) -> torch.Tenso
 
 class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
     """PPO loss with a separate actor/critic optimiser and a critic trained for fewer epochs;
-    optionally PCGrad over the per-task losses and the cosine regulariser."""
+    optionally PCGrad over the per-task losses and the cosine regulariser.
+
+    Several learners (num_learners > 1) average their gradients themselves, one all_reduce per
+    minibatch, instead of through torch DDP: DDP expects the same parameters to get gradients
+    in every step, but the critic trains only in its first epoch(s), and PCGrad needs each
+    task's gradient summed over the learners before it projects them.
+    """
 
     @override(PPOTorchLearner)
     def build(self) -> None:
@@ -189,6 +224,12 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
         self._task_losses: dict[str, list[torch.Tensor]] = {}
         self._task_present: dict[str, torch.Tensor] = {}  # [T] bool: the tasks with rows in the minibatch
         self._pcgrad_generator = torch.Generator().manual_seed(self.config.seed or 0)
+        self._trained_optimizers: dict[str, list[str]] = {}  # module id -> the optimisers this minibatch trains
+        broadcast_from_first_learner([p for m in self.module.values() for p in m.parameters()])  # replicas start equal
+
+    @override(PPOTorchLearner)
+    def _make_modules_ddp_if_necessary(self) -> None:
+        """No DDP wrapper: compute_gradients averages the gradients over the learners."""
 
     @override(PPOTorchLearner)
     def get_state(self, components=None, *, not_components=None, **kwargs) -> dict:
@@ -217,9 +258,11 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
 
     def _make_batch_if_necessary(self, training_data):
         batch = super()._make_batch_if_necessary(training_data)
-        # Rows the critic still trains on in this update: critic_num_epochs passes.
+        # Rows the critic still trains on in this update: critic_num_epochs passes (of the largest
+        # shard, so that all learners train the critic on the same minibatches).
         self._critic_rows_left = {
-            mid: self.config.critic_num_epochs * len(b) for mid, b in batch.policy_batches.items()
+            mid: self.config.critic_num_epochs * int(max_over_learners(torch.tensor(len(b), device=self._device)))
+            for mid, b in batch.policy_batches.items()
         }
         return batch
 
@@ -230,9 +273,15 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
         mask = torch.ones_like(batch[Columns.REWARDS], dtype=torch.bool) if mask is None else mask.bool()
 
         rows = mask.sum()
+        # The loss divides by the learners' mean row count: with the gradients averaged over the
+        # learners, that is the gradient of the mean over all their rows (one learner: the mean).
+        rows_per_learner = sum_over_learners(rows.clone()) / num_learner_processes()
 
         def mean(x: torch.Tensor) -> torch.Tensor:
             return torch.where(mask, x, 0.0).sum() / rows  # x[mask].mean() without a device sync
+
+        def loss_mean(x: torch.Tensor) -> torch.Tensor:
+            return torch.where(mask, x, 0.0).sum() / rows_per_learner
 
         # Actor: clipped surrogate + entropy bonus; per row, [B].
         dist = module.get_train_action_dist_cls().from_logits(fwd_out[Columns.ACTION_DIST_INPUTS])
@@ -242,6 +291,7 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
         entropy_rows = dist.entropy()
         entropy_coeff = self.entropy_coeff_schedulers_per_module[module_id].get_current_value()
         nets = [module.actor]
+        self._trained_optimizers[module_id] = ["actor"]
 
         # Critic: MSE to the GAE value targets, only during its first critic_num_epochs passes.
         vf_rows = None
@@ -250,6 +300,7 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
             self._critic_rows_left[module_id] = rows_left - len(adv)
             vf_rows = (module.compute_values(batch) - batch[Postprocessing.VALUE_TARGETS]) ** 2
             nets.append(module.critic)
+            self._trained_optimizers[module_id].append("critic")
             self.metrics.log_value((module_id, "vf_loss"), mean(vf_rows), window=1)
 
         # The cosine regulariser of every network that trains now (one more pass of its experts).
@@ -277,16 +328,17 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
             window=1,
         )
         if not config.pcgrad:
-            return reduced_loss(mean)
+            return reduced_loss(loss_mean)
         # PCGrad: the same loss restricted to each task's rows; compute_gradients combines them.
         # Every task of the set gets a loss (0, with zero gradient, where a minibatch has none of
         # its rows), so the split needs no host sync; _task_present says which tasks count.
         task = batch[Columns.OBS][TASK_ID].long()
-        count = rows_per_task(task, mask.float(), module.num_tasks)  # [T]
+        count = sum_over_learners(rows_per_task(task, mask.float(), module.num_tasks))  # [T], all learners' rows
+        learners = num_learner_processes()
 
         def task_mean(t: int) -> Callable[[torch.Tensor], torch.Tensor]:
             rows = mask & (task == t)
-            return lambda x: torch.where(rows, x, 0.0).sum() / count[t].clamp_min(1)
+            return lambda x: torch.where(rows, x, 0.0).sum() / (count[t].clamp_min(1) / learners)
 
         self._task_losses[module_id] = [reduced_loss(task_mean(t)) for t in range(module.num_tasks)]
         present = self._task_present[module_id] = count > 0
@@ -297,10 +349,26 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
         if self._task_losses:
             grads = self._pcgrad_gradients()
         else:
-            grads = super().compute_gradients(loss_per_module, **kwargs)
+            grads = self._average_over_learners(super().compute_gradients(loss_per_module, **kwargs))
         # Parameters without gradient this step (the critic after its epochs) are left out.
         grads = {pid: g for pid, g in grads.items() if g is not None}
         return self._guard_gradients(loss_per_module, grads)
+
+    def _average_over_learners(self, grads: dict) -> dict:
+        """With several learners, the gradients of the networks this minibatch trains, averaged
+        over the learners (zero where a parameter got none here, e.g. the head of a task that
+        this learner's rows lack); with one learner, grads as they are."""
+        if num_learner_processes() == 1:
+            return grads
+        refs = [
+            ref
+            for module_id, trained in self._trained_optimizers.items()
+            for name, optim in self.get_optimizers_for_module(module_id)
+            if name in trained
+            for ref in self._optimizer_parameters[optim]
+        ]
+        local = [grads[ref] if grads.get(ref) is not None else torch.zeros_like(self._params[ref]) for ref in refs]
+        return dict(zip(refs, average_over_learners(local)))
 
     def _pcgrad_gradients(self) -> dict:
         """Per optimiser (the actor, the critic): the mean of the PCGrad-projected task gradients."""
@@ -317,14 +385,23 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
             ]
             by_ref = dict(zip(refs, zip(*per_task)))  # param ref -> its T task gradients
             present = self._task_present[module_id]
-            for optim in optims:
-                grads.update(self._pcgrad_network({ref: by_ref[ref] for ref in self._optimizer_parameters[optim]}, present))
+            for name, optim in self.get_optimizers_for_module(module_id):
+                if name in self._trained_optimizers[module_id]:
+                    refs = self._optimizer_parameters[optim]
+                    grads.update(self._pcgrad_network({ref: by_ref[ref] for ref in refs}, present))
         self._task_losses, self._task_present = {}, {}
         return grads
 
     def _pcgrad_network(self, task_grads: dict[Any, tuple], present: torch.Tensor) -> dict[Any, torch.Tensor]:
-        """{param ref: its T task gradients} of one network -> {param ref: gradient}; {} if no task reaches it."""
-        reached = {ref: g for ref, g in task_grads.items() if any(t is not None for t in g)}
+        """{param ref: its T task gradients} of one network -> {param ref: gradient}; {} if no task reaches it.
+
+        With several learners every parameter counts as reached (the learners must agree on the
+        flattened layout), and the task gradients are averaged over the learners before PCGrad.
+        """
+        if num_learner_processes() > 1:
+            reached = task_grads
+        else:
+            reached = {ref: g for ref, g in task_grads.items() if any(t is not None for t in g)}
         if not reached:
             return {}
         params = [self._params[ref] for ref in reached]
@@ -332,6 +409,7 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
             torch.cat([(g if g is not None else torch.zeros_like(p)).flatten() for p, g in zip(params, of_task)])
             for of_task in zip(*reached.values())
         ])
+        flat = average_over_learners([flat])[0]  # every learner's rows of each task
         update = pcgrad_mean(flat, self._pcgrad_generator, present)  # [P]
         chunks = torch.split(update, [p.numel() for p in params])
         return {ref: chunk.view_as(p) for ref, p, chunk in zip(reached, params, chunks)}

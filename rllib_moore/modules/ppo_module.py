@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from typing import Any
 
 import gymnasium as gym
@@ -62,3 +63,8 @@ class MoorePPOTorchRLModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
     @override(InferenceOnlyAPI)
     def get_non_inference_attributes(self) -> list[str]:
         return ["critic"]
+
+    def no_sync(self) -> contextlib.AbstractContextManager:
+        """RLlib's learner enters DDP's no_sync() around the optimiser step when there are several
+        learners; MTPPO's learners average their gradients themselves, so there is nothing to pause."""
+        return contextlib.nullcontext()
