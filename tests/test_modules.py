@@ -403,3 +403,17 @@ def test_multi_head_rejects_task_id_out_of_range():
 def test_multi_head_empty_batch():
     head = MultiHead(num_tasks=3, in_dim=4, out_dim=2, hidden=None)
     assert head(torch.randn(0, 4), torch.zeros(0, dtype=torch.long)).shape == (0, 2)
+
+
+def test_categorical_sampling_is_rllibs_torch_categorical():
+    """Same RNG state, same actions as TorchCategorical.sample, and its log-probabilities."""
+    from ray.rllib.core.distribution.torch.torch_distribution import TorchCategorical
+    from rllib_moore.modules.action_sampling import categorical
+
+    logits = torch.randn(2000, 7, generator=torch.Generator().manual_seed(0)) * 3
+    torch.manual_seed(1)
+    expected = TorchCategorical.from_logits(logits).sample()
+    torch.manual_seed(1)
+    actions, logp = categorical(logits)
+    assert torch.equal(actions, expected)
+    torch.testing.assert_close(logp, TorchCategorical.from_logits(logits).logp(actions))

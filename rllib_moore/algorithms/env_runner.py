@@ -6,7 +6,7 @@ steps themselves take 0.3 ms. This runner keeps RLlib's episodes, callbacks (epi
 created / start / end; not on_episode_step), metrics, weight syncing and checkpointing,
 and replaces the per-step connectors with the few tensor ops they amount to for these
 modules: batch the Dict observations, forward_exploration, sample from the action
-distribution. Episodes are returned exactly as SingleAgentEnvRunner returns them.
+distribution (rllib_moore/modules/action_sampling.py). Episodes are returned exactly as SingleAgentEnvRunner returns them.
 
 A sub-env whose step raises is handled as RLlib does with `restart_failed_sub_environments`:
 the vector env is recreated, the call's episodes are dropped and sampling starts over, so the
@@ -28,6 +28,7 @@ from ray.rllib.utils.annotations import override
 from ray.rllib.utils.metrics import WEIGHTS_SEQ_NO
 
 from rllib_moore.envs.multitask import OBS, TASK_ID
+from rllib_moore.modules.action_sampling import sample_actions
 
 logger = logging.getLogger(__name__)
 
@@ -141,11 +142,10 @@ class MultiTaskEnvRunner(SingleAgentEnvRunner):
             }
         }
         dist_inputs = self.module._forward_exploration(batch)[Columns.ACTION_DIST_INPUTS]  # no train/eval toggling
-        dist = self.module.get_exploration_action_dist_cls().from_logits(dist_inputs)
-        actions = dist.sample()
+        actions, logp = sample_actions(self.module.get_exploration_action_dist_cls(), dist_inputs)
         extra = {
             Columns.ACTION_DIST_INPUTS: dist_inputs.cpu().numpy(),
-            Columns.ACTION_LOGP: dist.logp(actions).cpu().numpy(),
+            Columns.ACTION_LOGP: logp.cpu().numpy(),
             WEIGHTS_SEQ_NO: np.full(len(obs), self._weights_seq_no),
         }
         return actions.cpu().numpy(), extra

@@ -17,14 +17,13 @@ from __future__ import annotations
 import numpy as np
 import torch
 from ray.rllib.core.columns import Columns
-from ray.rllib.core.distribution.torch.torch_distribution import TorchCategorical, TorchSquashedGaussian
 from ray.rllib.utils.metrics import ENV_RUNNER_RESULTS, EVALUATION_RESULTS
 from ray.rllib.utils.metrics.metrics_logger import MetricsLogger
 
 from rllib_moore.envs.multitask import OBS, TASK_ID, TaskSet, task_set_of
 from rllib_moore.algorithms.callbacks import PER_TASK
 from rllib_moore.algorithms.env_runner import single_threaded
-from rllib_moore.modules.sac_module import squashed_gaussian
+from rllib_moore.modules.action_sampling import sample_actions
 
 
 class PerTaskEvaluator:
@@ -97,14 +96,8 @@ class PerTaskEvaluator:
                 TASK_ID: torch.as_tensor([o[TASK_ID] for o in obs], device=device),
             }
         }
-        logits = module._forward_exploration(batch)[Columns.ACTION_DIST_INPUTS]
-        dist_cls = module.get_exploration_action_dist_cls()
-        if issubclass(dist_cls, TorchCategorical):
-            probs = torch.softmax(logits, dim=-1).cpu()
-            return torch.multinomial(probs, 1, generator=self._generator).squeeze(1).numpy()
-        if issubclass(dist_cls, TorchSquashedGaussian):
-            return squashed_gaussian(logits, self._generator)[0].cpu().numpy()
-        raise ValueError(f"action distribution {dist_cls.__name__} is not supported by the evaluation")
+        dist_inputs = module._forward_exploration(batch)[Columns.ACTION_DIST_INPUTS].cpu()  # the generator's device
+        return sample_actions(module.get_exploration_action_dist_cls(), dist_inputs, self._generator)[0].numpy()
 
 
 def summarise(parts: list[dict], task_names: list[str]) -> dict:

@@ -1,0 +1,30 @@
+"""Actions and their log-probabilities from a module's action-distribution inputs.
+
+The env runners and the evaluation draw one action per row every step; building RLlib's
+TorchCategorical (a torch.distributions.Categorical, with its argument checks) costs ~170 us
+a step for 3 rows here, the few tensor ops below ~60 us. Same distributions as RLlib's.
+"""
+
+from __future__ import annotations
+
+import torch
+from ray.rllib.core.distribution.torch.torch_distribution import TorchCategorical, TorchSquashedGaussian
+
+from rllib_moore.modules.sac_module import squashed_gaussian
+
+
+def categorical(logits: torch.Tensor, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """(actions [B], log-probabilities [B]) drawn from softmax(logits [B, n])."""
+    logp = torch.log_softmax(logits, dim=-1)
+    actions = torch.multinomial(logp.exp(), 1, replacement=True, generator=generator)  # [B, 1]
+    return actions.squeeze(1), logp.gather(1, actions).squeeze(1)
+
+
+def sample_actions(dist_cls: type, dist_inputs: torch.Tensor, generator: torch.Generator | None = None,
+                   ) -> tuple[torch.Tensor, torch.Tensor]:
+    """(actions, log-probabilities) of a module's exploration distribution class."""
+    if issubclass(dist_cls, TorchCategorical):
+        return categorical(dist_inputs, generator)
+    if issubclass(dist_cls, TorchSquashedGaussian):
+        return squashed_gaussian(dist_inputs, generator)
+    raise ValueError(f"action distribution {dist_cls.__name__} is not supported; use a Discrete or Box action space")
