@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import sys
 from pathlib import Path
@@ -174,6 +175,10 @@ def train(args: argparse.Namespace) -> int:
                 f"or --storage-path DIR for a new one (nothing was overwritten)"
             )
 
+    if not args.ray_address:
+        for name, spec in experiments.items():
+            check_trials_fit(name, spec, args)
+
     # Tune saves the experiment state that --resume reads at most every 10 s by default: a kill
     # could then lose the iterations since. Every 2 s keeps a kill's loss to the last iteration.
     os.environ.setdefault("TUNE_GLOBAL_CHECKPOINT_S", "2")
@@ -276,14 +281,44 @@ def resolve_transfer_references(config: Any, storage: Path) -> Any:
 
 def trial_param_space(algo_cls, spec: dict, args: argparse.Namespace, storage: Path) -> dict:
     """The Tune param_space of one experiment: the file's config plus the CLI's settings."""
+    return resolve_transfer_references(config_with_cli_settings(spec, args), storage)
+
+
+def config_with_cli_settings(spec: dict, args: argparse.Namespace) -> dict:
+    """The file's config with its env and the command line's settings (--local-mode, --ray-num-gpus)."""
     config = dict(spec.get("config") or {})
     config["env"] = spec.get("env", config.get("env"))
-    config = resolve_transfer_references(config, storage)
     if args.local_mode:
         config.update(num_env_runners=0, evaluation_num_env_runners=0, evaluation_parallel_to_training=False)
     if args.ray_num_gpus and "num_gpus_per_learner" not in config:
         config["num_gpus_per_learner"] = 1
     return config
+
+
+def check_trials_fit(name: str, spec: dict, args: argparse.Namespace) -> None:
+    """Raises UsageError if a trial needs more CPUs (or GPUs) than the local Ray instance will
+    have: Tune would otherwise leave it pending forever. Checks CPUs against --ray-num-cpus or
+    this machine's count (Ray's own count is never higher), GPUs only against --ray-num-gpus."""
+    from rllib_moore.algorithms import ALGORITHMS
+
+    available = {"CPU": args.ray_num_cpus or os.cpu_count() or 1}
+    if args.ray_num_gpus is not None:
+        available["GPU"] = args.ray_num_gpus
+    option = {"CPU": "--ray-num-cpus", "GPU": "--ray-num-gpus"}
+    logging.disable(logging.WARNING)  # RLlib's validate() warns about its API stack
+    try:
+        needs = [ALGORITHMS[spec["run"]].default_resource_request(variant).required_resources
+                 for variant in expand_grid(config_with_cli_settings(spec, args))]
+    finally:
+        logging.disable(logging.NOTSET)
+    for need in needs:
+        for kind, have in available.items():
+            if need.get(kind, 0) > have:
+                raise UsageError(
+                    f"experiment '{name}': a trial needs {need[kind]:g} {kind}s (main process, env runners, "
+                    f"learners) but the local Ray instance has {have:g}; pass {option[kind]} "
+                    f"{math.ceil(need[kind])}, or lower num_env_runners, evaluation_num_env_runners or num_learners"
+                )
 
 
 def _make_progress_printer():

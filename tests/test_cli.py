@@ -128,6 +128,8 @@ def test_bad_experiment_file(tmp_path, name):
         (["evaluate", str(ROOT), "--episodes", "0"], "--episodes 0 is invalid"),
         (["train", "file", str(MT3), "--num-seeds", "0"], "--num-seeds 0 is invalid"),
         (["train", "file", str(MT3), "--config", "[1]"], "--config '[1]' is not a JSON object"),
+        (["train", "file", str(MT3), "--config", '{"num_learners": 2}', "--ray-num-cpus", "2"],
+         "a trial needs 4 CPUs (main process, env runners, learners) but the local Ray instance has 2"),
     ],
 )
 def test_bad_command_line(tmp_path, args, message):
