@@ -21,6 +21,7 @@ import ray.tune
 import torch
 
 import crashing_env  # tests/crashing_env.py: registers MiniGrid-CrashOnce-v0
+from rllib_moore.algorithms.env_runner import RECREATED_ENVS_SEED_STRIDE
 from rllib_moore.algorithms import MTPPOConfig
 
 TESTS = Path(__file__).resolve().parent
@@ -285,10 +286,20 @@ def test_failed_sub_env_is_recreated_in_its_env_runner(ray_with_crashing_env):
     batch = STEPS_PER_TASK * N_TASKS
     config = crash_once_mtppo_config().fault_tolerance(
         restart_failed_env_runners=True, restart_failed_sub_environments=True)
-    first_pid, results, runner_pid = _train_through_a_crash(config, iterations=3)
+    algo = config.build_algo()
+    try:
+        first_pid = _runner_pids(algo)
+        results = [algo.train() for _ in range(3)]
+        runner_pid = _runner_pids(algo)
+        seeds = algo.env_runner_group.foreach_env_runner(
+            lambda runner: [env.unwrapped.np_random_seed for env in runner.env.unwrapped.envs], local_env_runner=False)
+    finally:
+        algo.stop()
 
     # The env crashed once, in that runner, which recreated its envs and was not itself restarted.
     assert marker.read_text().split() == [str(first_pid[0])]
+    # The recreated envs were seeded (runner seed 0 + worker index 1, one stride further, + sub-env index).
+    assert seeds == [[1 + RECREATED_ENVS_SEED_STRIDE + i for i in range(N_TASKS)]]
     assert runner_pid == first_pid
     assert [r["fault_tolerance"]["num_remote_worker_restarts"] for r in results] == [0, 0, 0]
     assert [r["env_runners"].get("num_env_step_failures", 0) for r in results] == [0, 1, 1]

@@ -31,6 +31,7 @@ from rllib_moore.envs.multitask import OBS, TASK_ID
 from rllib_moore.modules.action_sampling import sample_actions
 
 logger = logging.getLogger(__name__)
+RECREATED_ENVS_SEED_STRIDE = 1_000_003  # seed offset of the n-th recreation of a runner's envs
 
 
 @contextlib.contextmanager
@@ -62,7 +63,7 @@ class MultiTaskEnvRunner(SingleAgentEnvRunner):
         """Steps every pinned sub-env until num_timesteps env steps are taken."""
         envs = self.env.unwrapped.envs  # the pinned sub-envs of our SyncVectorEnv
         if force_reset or self._needs_initial_reset or getattr(self, "_obs", None) is None:
-            self._reset_sub_envs(envs)
+            self._reset_sub_envs(envs, self._seed if self._needs_initial_reset else None)
         episodes = self._ongoing_episodes
         done_episodes = []
         ts = 0
@@ -117,12 +118,14 @@ class MultiTaskEnvRunner(SingleAgentEnvRunner):
             ) from error
         logger.exception("sub-env %d failed its step; recreating the env runner's envs: %r", task, error)
         self.make_env()
-        self._reset_sub_envs(self.env.unwrapped.envs)
+        # The new envs get seeds of their own (a seeded run stays reproducible through a crash).
+        self._env_recreations = getattr(self, "_env_recreations", 0) + 1
+        seed = None if self._seed is None else self._seed + RECREATED_ENVS_SEED_STRIDE * self._env_recreations
+        self._reset_sub_envs(self.env.unwrapped.envs, seed)
 
-    def _reset_sub_envs(self, envs) -> None:
-        """Resets every sub-env (seeded on the first reset) and starts its episode."""
+    def _reset_sub_envs(self, envs, seed: int | None) -> None:
+        """Resets every sub-env (sub-env i with seed + i, if a seed is given) and starts its episode."""
         self._ongoing_episodes_for_metrics.clear()
-        seed = self._seed if self._needs_initial_reset else None
         self._needs_initial_reset = False
         self._obs = [None] * len(envs)
         for i, env in enumerate(envs):
