@@ -9,15 +9,11 @@ MOORE actor, k = 4) on MT10.
 
 from __future__ import annotations
 
-import os
-import sys
-
-# This folder holds metaworld.py, which shadows the `metaworld` package: drop it from the path.
-sys.path = [p for p in sys.path if os.path.abspath(p or ".") != os.path.dirname(os.path.abspath(__file__))]
-
 import argparse
 import json
+import os
 import subprocess
+import sys
 import time
 
 SETTINGS = [None, 5, 2, 1]  # envs per task (None: one env per episode, all at once)

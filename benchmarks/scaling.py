@@ -12,14 +12,9 @@ thread, and for MTPPO also with two (what a 2-core machine would otherwise use).
 
 from __future__ import annotations
 
-import os
-import sys
-
-# This folder holds metaworld.py, which shadows the `metaworld` package: drop it from the path.
-sys.path = [p for p in sys.path if os.path.abspath(p or ".") != os.path.dirname(os.path.abspath(__file__))]
-
 import argparse
 import json
+import os
 import statistics
 import time
 

@@ -1,7 +1,7 @@
 """MT10 MOORE-SAC speed on this machine: the whole SAC update against the fp32 matmul rate, and
 sampling with the policy in the loop against raw Meta-World stepping. Writes JSON.
 
-    python benchmarks/metaworld.py --out benchmarks/results/metaworld.json [--ray-num-gpus 1]
+    python benchmarks/metaworld_sac.py --out benchmarks/results/metaworld.json [--ray-num-gpus 1]
 
 Every figure is a median over interleaved rounds (the machine is shared and noisy):
 - update: replay sampling + one RLlib Learner.update over `--updates-per-call` task-balanced
@@ -13,12 +13,6 @@ Every figure is a median over interleaved rounds (the machine is shared and nois
 """
 
 from __future__ import annotations
-
-import os
-import sys
-
-# This file's name shadows the `metaworld` package: drop its folder from the import path.
-sys.path = [p for p in sys.path if os.path.abspath(p or ".") != os.path.dirname(os.path.abspath(__file__))]
 
 import argparse
 import json
