@@ -298,8 +298,9 @@ def test_failed_sub_env_is_recreated_in_its_env_runner(ray_with_crashing_env):
 
     # The env crashed once, in that runner, which recreated its envs and was not itself restarted.
     assert marker.read_text().split() == [str(first_pid[0])]
-    # The recreated envs were seeded (runner seed 0 + worker index 1, one stride further, + sub-env index).
-    assert seeds == [[1 + RECREATED_ENVS_SEED_STRIDE + i for i in range(N_TASKS)]]
+    # The recreated envs were seeded: runner 1's first sub-env seed (0 + 1 * N_TASKS), one stride
+    # further, + the sub-env index.
+    assert seeds == [[N_TASKS + RECREATED_ENVS_SEED_STRIDE + i for i in range(N_TASKS)]]
     assert runner_pid == first_pid
     assert [r["fault_tolerance"]["num_remote_worker_restarts"] for r in results] == [0, 0, 0]
     assert [r["env_runners"].get("num_env_step_failures", 0) for r in results] == [0, 1, 1]

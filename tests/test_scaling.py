@@ -56,6 +56,23 @@ def test_two_env_runners_keep_tasks_balanced():
         algo.stop()
 
 
+def test_sub_env_seeds_differ_across_env_runners():
+    """4 runners x 6 sub-envs on MT3: RLlib's seed + runner + sub-env would give runner 1's sub-env 3
+    and runner 4's sub-env 0 (both LavaGapS7) the same seed, hence the same episodes."""
+    cfg = ppo_config(num_env_runners=4, num_envs_per_env_runner=6, num_cpus_per_env_runner=0.25)
+    algo = cfg.build_algo()
+    try:
+        seeds = algo.env_runner_group.foreach_env_runner(
+            lambda runner: (runner.sample(num_timesteps=6),
+                            [env.unwrapped.np_random_seed for env in runner.env.unwrapped.envs])[1],
+            local_env_runner=False)
+    finally:
+        algo.stop()
+    flat = [seed for runner in seeds for seed in runner]
+    assert len(flat) == 24 and len(set(flat)) == 24
+    assert seeds[0] == [1 * 6 + i for i in range(6)]  # runner 1: config.seed 0 + 1 * 6 + i
+
+
 def test_mtsac_two_learners_split_the_batch_and_stay_in_sync():
     algo = sac_config(num_learners=2, num_cpus_per_learner=1, learner_num_threads=1).build_algo()
     try:

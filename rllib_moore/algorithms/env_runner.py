@@ -63,7 +63,7 @@ class MultiTaskEnvRunner(SingleAgentEnvRunner):
         """Steps every pinned sub-env until num_timesteps env steps are taken."""
         envs = self.env.unwrapped.envs  # the pinned sub-envs of our SyncVectorEnv
         if force_reset or self._needs_initial_reset or getattr(self, "_obs", None) is None:
-            self._reset_sub_envs(envs, self._seed if self._needs_initial_reset else None)
+            self._reset_sub_envs(envs, self._first_sub_env_seed(len(envs)) if self._needs_initial_reset else None)
         episodes = self._ongoing_episodes
         done_episodes = []
         ts = 0
@@ -120,8 +120,19 @@ class MultiTaskEnvRunner(SingleAgentEnvRunner):
         self.make_env()
         # The new envs get seeds of their own (a seeded run stays reproducible through a crash).
         self._env_recreations = getattr(self, "_env_recreations", 0) + 1
-        seed = None if self._seed is None else self._seed + RECREATED_ENVS_SEED_STRIDE * self._env_recreations
-        self._reset_sub_envs(self.env.unwrapped.envs, seed)
+        envs = self.env.unwrapped.envs
+        seed = self._first_sub_env_seed(len(envs))
+        self._reset_sub_envs(envs, None if seed is None else seed + RECREATED_ENVS_SEED_STRIDE * self._env_recreations)
+
+    def _first_sub_env_seed(self, num_envs: int) -> int | None:
+        """The seed of sub-env 0 (sub-env i gets it + i): distinct for every env runner's sub-envs.
+
+        RLlib's runner seed is config.seed + worker_index; seeding sub-env i with it + i would give
+        sub-env i + m of runner r the seed of sub-env i of runner r + m, the same task (the same
+        env stream twice) where m is a multiple of the task count. Runner r starts at
+        config.seed + r * num_envs instead (the local runner, r = 0, at config.seed).
+        """
+        return None if self._seed is None else self._seed + (self.worker_index or 0) * (num_envs - 1)
 
     def _reset_sub_envs(self, envs, seed: int | None) -> None:
         """Resets every sub-env (sub-env i with seed + i, if a seed is given) and starts its episode."""
