@@ -32,6 +32,9 @@ def main() -> None:
     parser.add_argument("--restore", default=None,
                         help="start from this checkpoint (of the same file): times late iterations, whose "
                              "evaluation episodes are short")
+    parser.add_argument("--config", default=None,
+                        help="JSON of config keys to override, merged as `rllib train file --config` does, "
+                             "e.g. '{\"model_config\": {\"compiled_mixing\": false}}'")
     parser.add_argument("--out", required=True)
     args = parser.parse_args()
 
@@ -39,10 +42,12 @@ def main() -> None:
     import torch
 
     from rllib_moore.algorithms import ALGORITHMS
-    from rllib_moore.cli import load_experiments, trial_param_space
+    from rllib_moore.cli import load_experiments, merge_config, parse_json_object, trial_param_space
     from rllib_moore.envs import register_envs
 
     (name, spec), = load_experiments(args.file).items()
+    if args.config:
+        spec["config"] = merge_config(spec.get("config") or {}, parse_json_object("--config", args.config, '{"seed": 1}'))
     cli_args = argparse.Namespace(local_mode=args.local_mode, ray_num_gpus=None)
     config = ALGORITHMS[spec["run"]].get_default_config().update_from_dict(trial_param_space(None, spec, cli_args, Path.cwd() / "ray_results"))
     config.debugging(seed=args.seed)
@@ -68,7 +73,7 @@ def main() -> None:
         "model_config": dict(config.model_config), "local_mode": args.local_mode,
         "learner_num_threads": config.learner_num_threads, "num_env_runners": config.num_env_runners,
         "num_learners": config.num_learners,
-        "restored_from": args.restore, "iterations": [],
+        "restored_from": args.restore, "config_override": args.config, "iterations": [],
     }
     start = time.perf_counter()
     eval_steps = 0

@@ -173,6 +173,30 @@ def test_representation_is_tanh_of_task_mix(minigrid_space):
         torch.testing.assert_close(module.forward_train(batch)[Columns.ACTION_DIST_INPUTS], logits, atol=1e-5, rtol=1e-5)
 
 
+@pytest.mark.parametrize("method, first_expert, image", [
+    ("moore", 0, True), ("moore", 2, True), ("moe", 0, True), ("moore", 0, False),
+])
+def test_compiled_mixing_matches_eager(minigrid_space, vector_space, method, first_expert, image):
+    """From COMPILED_MIN_ROWS rows on, the compiled Gram-Schmidt + mix + tanh gives the eager values
+    and gradients (conv and MLP experts, the first_expert order, MOE's mix without Gram-Schmidt)."""
+    from rllib_moore.modules import mixing
+
+    n = mixing.COMPILED_MIN_ROWS + 5
+    space, batch = (minigrid_space, image_batch(n)) if image else (vector_space, vector_batch(n))
+    x, tid = batch["obs"]["obs"], batch["obs"]["task_id"]
+    out, grads = {}, {}
+    for compiled in (True, False):
+        net = build(space, method=method, num_experts=K, first_expert=first_expert, compiled_mixing=compiled).actor
+        v = net.representation(x, tid)
+        v.square().sum().backward()
+        out[compiled] = v.detach()
+        grads[compiled] = [p.grad for p in net.experts.parameters()] + [net.task_encoder.weight.grad]
+    assert mixing._compiled_mix is not None and not mixing._compile_failed  # the compiled path ran
+    torch.testing.assert_close(out[True], out[False], atol=1e-6, rtol=1e-5)
+    for compiled_grad, eager_grad in zip(grads[True], grads[False]):
+        torch.testing.assert_close(compiled_grad, eager_grad, atol=1e-5, rtol=1e-4)
+
+
 def _head_grads(heads: MultiHead) -> list[bool]:
     """For each head: does any of its parameters have a nonzero gradient?"""
     return [any(p.grad is not None and p.grad.abs().sum() > 0 for p in h.parameters()) for h in heads.heads]

@@ -13,6 +13,7 @@ from torch import nn
 
 from rllib_moore.modules.gram_schmidt import gram_schmidt
 from rllib_moore.modules.heads import MultiHead, SingleHead, is_grouped
+from rllib_moore.modules.mixing import mix_experts
 
 METHODS = ("moore", "moe", "mtppo", "mtsac")
 SINGLE_EXPERT_METHODS = ("mtppo", "mtsac")  # one expert, no task encoder
@@ -31,6 +32,7 @@ class NetworkConfig:
     task_id_in_input: bool = False  # concatenate the one-hot task id to a vector input (the paper's MTSAC)
     first_expert: int = 0  # the expert Gram-Schmidt starts from (the paper's u1/u2/u3 ablation)
     transfer_from: str | None = None  # a checkpoint whose experts are loaded and frozen (rllib_moore/transfer.py)
+    compiled_mixing: bool = True  # fuse Gram-Schmidt + mix + tanh with torch.compile for large CPU batches (modules/mixing.py)
 
     @classmethod
     def from_model_config(cls, model_config: dict) -> "NetworkConfig":
@@ -47,6 +49,8 @@ class NetworkConfig:
             raise ValueError(f"num_experts={cfg.num_experts!r} is invalid; set num_experts to an integer >= 1")
         if not isinstance(cfg.first_expert, int) or not 0 <= cfg.first_expert < cfg.k:
             raise ValueError(f"first_expert={cfg.first_expert!r} is invalid; use an expert index 0..{cfg.k - 1}")
+        if not isinstance(cfg.compiled_mixing, bool):
+            raise ValueError(f"compiled_mixing={cfg.compiled_mixing!r} is invalid; use true or false")
         if cfg.task_encoder_init not in ("default", "xavier"):
             raise ValueError(
                 f"task_encoder_init={cfg.task_encoder_init!r} is invalid; use 'default' or 'xavier'"
@@ -87,16 +91,24 @@ class MooreNetwork(nn.Module):
         head_cls = MultiHead if cfg.heads == "multi" else SingleHead
         self.head = head_cls(num_tasks, experts.out_dim, out_dim, cfg.head_hidden)
 
-    def expert_representations(self, x: torch.Tensor, task_id: torch.Tensor | None = None) -> torch.Tensor:
-        """U_s, orthonormalised for MOORE: [B, k, d] (task_id only for task_id_in_input)."""
+    def expert_outputs(self, x: torch.Tensor, task_id: torch.Tensor | None = None) -> torch.Tensor:
+        """U_s, the experts' outputs: [B, k, d] (task_id only for task_id_in_input)."""
         if self.cfg.task_id_in_input:
             x = torch.cat([x, nn.functional.one_hot(task_id, self.num_tasks).to(x.dtype)], dim=-1)
-        u = self.experts(x)
+        return self.experts(x)
+
+    def gram_schmidt_order(self) -> list[int]:
+        """The order Gram-Schmidt takes the experts in: u_f first (first_expert), then the others."""
+        f, k = self.cfg.first_expert, self.cfg.k
+        return [f, *range(f), *range(f + 1, k)]
+
+    def expert_representations(self, x: torch.Tensor, task_id: torch.Tensor | None = None) -> torch.Tensor:
+        """U_s, orthonormalised for MOORE: [B, k, d], each expert at its own position."""
+        u = self.expert_outputs(x, task_id)
         if not self.orthogonalise:
             return u
-        if self.cfg.first_expert:  # orthogonalise u_f first, then the others in order; keep positions
-            f, k = self.cfg.first_expert, self.cfg.k
-            order = [f, *range(f), *range(f + 1, k)]
+        if self.cfg.first_expert:
+            order = self.gram_schmidt_order()
             return gram_schmidt(u[:, order])[:, torch.tensor(order).argsort()]
         return gram_schmidt(u)
 
@@ -106,11 +118,14 @@ class MooreNetwork(nn.Module):
 
     def representation(self, x: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
         """v_c = tanh(V_s^T w_c): [B, d]."""
-        v = self.expert_representations(x, task_id)  # [B, k, d]
+        u = self.expert_outputs(x, task_id)  # [B, k, d]
         if self.task_encoder is None:
-            return torch.tanh(v[:, 0])
+            return torch.tanh(u[:, 0])
         w = self.task_weights(task_id)  # [B, k]
-        return torch.tanh((w.unsqueeze(-1) * v).sum(1))
+        if self.orthogonalise and self.cfg.first_expert:  # GS in its order; the weights follow their experts
+            order = self.gram_schmidt_order()
+            u, w = u[:, order], w[:, order]
+        return mix_experts(u, w, self.orthogonalise, allow_compiled=self.cfg.compiled_mixing)
 
     def forward(self, x: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
         """[B, ...], [B] -> [B, out_dim]."""
