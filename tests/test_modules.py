@@ -169,7 +169,7 @@ def test_representation_is_tanh_of_task_mix(minigrid_space):
         w = net.task_encoder(torch.nn.functional.one_hot(tid, 3).float())  # [B, k]
         expected = torch.tanh((w.unsqueeze(-1) * v).sum(1))
         torch.testing.assert_close(net.representation(x, tid), expected, atol=1e-6, rtol=1e-5)
-        logits = torch.stack([net.head.heads[int(t)](expected[i]) for i, t in enumerate(tid)])
+        logits = torch.stack([reference_head(net.head, int(t), expected[i]) for i, t in enumerate(tid)])
         torch.testing.assert_close(module.forward_train(batch)[Columns.ACTION_DIST_INPUTS], logits, atol=1e-5, rtol=1e-5)
 
 
@@ -197,9 +197,17 @@ def test_compiled_mixing_matches_eager(minigrid_space, vector_space, method, fir
         torch.testing.assert_close(compiled_grad, eager_grad, atol=1e-5, rtol=1e-4)
 
 
+def reference_head(head: MultiHead, task: int, v: torch.Tensor) -> torch.Tensor:
+    """Task `task`'s output function written out from the stacked weights: [.., d] -> [.., out]."""
+    for i, (w, b) in enumerate(zip(head.weights, head.biases)):
+        v = (torch.tanh(v) if i else v) @ w[task] + b[task, 0]
+    return v
+
+
 def _head_grads(heads: MultiHead) -> list[bool]:
-    """For each head: does any of its parameters have a nonzero gradient?"""
-    return [any(p.grad is not None and p.grad.abs().sum() > 0 for p in h.parameters()) for h in heads.heads]
+    """For each head: does any of its parameters (its slice of the stacked ones) have a nonzero gradient?"""
+    return [any(p.grad is not None and p.grad[t].abs().sum() > 0 for p in heads.parameters())
+            for t in range(heads.num_tasks)]
 
 
 @pytest.mark.parametrize("method", ["moore", "moe", "mtppo"])
@@ -214,8 +222,8 @@ def test_multi_head_gradient_only_from_own_task(minigrid_space, method, task):
     logits[mask].sum().backward()
     expected = [i == task for i in range(3)]
     assert _head_grads(module.actor.head) == expected
-    for p in module.actor.head.heads[2].parameters():  # task 2 has no sample: head never used
-        assert p.grad is None or (p.grad == 0).all()
+    for p in module.actor.head.parameters():  # task 2 has no sample: its head never used
+        assert p.grad is None or (p.grad[2] == 0).all()
     # The shared experts do get gradient.
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in module.actor.experts.parameters())
 
@@ -235,13 +243,27 @@ def test_multi_head_routes_samples_in_order(path, hidden):
     v = torch.randn(20, 6)
     tid = torch.tensor([3, 0, 2, 2, 1, 0, 3, 3, 1, 0, 2, 0, 0, 1, 3, 2, 2, 0, 1, 3])
     out = forward(v, tid)
-    expected = torch.stack([head.heads[int(t)](v[i]) for i, t in enumerate(tid)])
+    expected = torch.stack([reference_head(head, int(t), v[i]) for i, t in enumerate(tid)])
     torch.testing.assert_close(out, expected)
     # A batch of only one task, and a batch with a missing task.
     only = torch.full((5,), 2)
-    torch.testing.assert_close(forward(v[:5], only), head.heads[2](v[:5]))
+    torch.testing.assert_close(forward(v[:5], only), reference_head(head, 2, v[:5]))
     tid = torch.tensor([1, 3, 1, 3])
-    torch.testing.assert_close(forward(v[:4], tid), torch.stack([head.heads[int(t)](v[i]) for i, t in enumerate(tid)]))
+    torch.testing.assert_close(forward(v[:4], tid), torch.stack([reference_head(head, int(t), v[i]) for i, t in enumerate(tid)]))
+
+
+def test_multi_head_init_is_that_of_separate_heads():
+    """The stacked weights start as T separately built PyTorch MLPs would (same seed, same order)."""
+    from rllib_moore.modules.heads import _mlp
+
+    torch.manual_seed(3)
+    head = MultiHead(num_tasks=3, in_dim=6, out_dim=2, hidden=8)
+    torch.manual_seed(3)
+    separate = [_mlp(6, 8, 2) for _ in range(3)]
+    for t, mlp in enumerate(separate):
+        for depth, linear in enumerate([mlp[0], mlp[2]]):
+            torch.testing.assert_close(head.weights[depth][t], linear.weight.T, rtol=0, atol=0)
+            torch.testing.assert_close(head.biases[depth][t, 0], linear.bias, rtol=0, atol=0)
 
 
 def test_multi_head_forms_give_the_same_gradients():
@@ -257,7 +279,7 @@ def test_multi_head_forms_give_the_same_gradients():
         grads[path] = [x.grad] + [p.grad if p.grad is not None else torch.zeros_like(p) for p in head.parameters()]
     for grouped, batched in zip(grads["forward_grouped"], grads["forward_all_heads"]):
         torch.testing.assert_close(grouped, batched)
-    assert not any(p.grad.any() for p in head.heads[1].parameters())  # the unused head: zero gradient
+    assert not any(p.grad[1].any() for p in head.parameters())  # the unused head: zero gradient
 
 
 def test_conv_experts_agree_across_convolution_backends():
@@ -313,7 +335,7 @@ def test_single_head_shared_and_task_conditioned(minigrid_space):
 
 def test_head_hidden_none_gives_linear_heads(minigrid_space):
     module = build(minigrid_space, method="moore", heads="multi", head_hidden=None, num_experts=K)
-    assert all(isinstance(h, torch.nn.Linear) for h in module.actor.head.heads)
+    assert [tuple(w.shape) for w in module.actor.head.weights] == [(3, 1024, NUM_ACTIONS)]  # one layer per task
     assert module.forward_train(image_batch())[Columns.ACTION_DIST_INPUTS].shape == (B, NUM_ACTIONS)
 
 

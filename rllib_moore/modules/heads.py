@@ -12,36 +12,46 @@ def _mlp(in_dim: int, hidden: int | None, out_dim: int) -> nn.Module:
     return nn.Sequential(nn.Linear(in_dim, hidden), nn.Tanh(), nn.Linear(hidden, out_dim))
 
 
-def _linears(head: nn.Module) -> list[nn.Linear]:
-    """The Linear layers of an `_mlp` head, in order (tanh between them)."""
-    return [head] if isinstance(head, nn.Linear) else [m for m in head if isinstance(m, nn.Linear)]
-
-
 def is_grouped(task_id: torch.Tensor) -> bool:
     """Whether the task ids are in ascending order, each task's samples one contiguous run."""
     return bool((task_id[1:] >= task_id[:-1]).all())
 
 
+# On the CPU, a batch whose rows x heads are at most this many runs every head on every row (two
+# batched matmuls, which read each head's weights once, as grouping does) instead of grouping its
+# rows by task: MT3's env-runner forward, 3 rows x 3 heads, saves ~135 us a step; at 7 x 7 (MT7)
+# grouping is faster (benchmarks/heads.py).
+ALL_HEADS_MAX_ROWS_X_HEADS = 16
+
+
 class MultiHead(nn.Module):
     """One output function per task, chosen by each sample's task id.
 
-    On the CPU, samples are grouped by task (one argsort), each group goes through its
-    task's head, and the results are put back in order. benchmarks/heads.py measures this
-    against one batched matmul over all heads: grouping is faster on the CPU at training batch
-    sizes, because the batched form computes every head for every sample. Grouping needs the
-    group sizes on the host, though, so on an accelerator, where that is a device sync in
-    every forward, the batched form runs instead.
+    The T output functions are stored stacked: per layer a [T, in, out] weight and a [T, 1, out]
+    bias (initialised as T separate PyTorch MLPs, in the same order). Two forms compute the same:
+    - grouped: samples grouped by task (one argsort), each group through its task's layers, the
+      results put back in order. benchmarks/heads.py measures it faster on the CPU at training
+      batch sizes, because the other form computes every head for every sample. Grouping needs
+      the group sizes on the host, though, a device sync on an accelerator.
+    - all heads: every head on every sample as batched matmuls, then each sample's own output;
+      no host sync. On accelerators, and on the CPU for the env runners' few rows.
     """
 
     def __init__(self, num_tasks: int, in_dim: int, out_dim: int, hidden: int | None = 128):
         super().__init__()
-        self.heads = nn.ModuleList(_mlp(in_dim, hidden, out_dim) for _ in range(num_tasks))
+        per_task = [_mlp(in_dim, hidden, out_dim) for _ in range(num_tasks)]  # the init of T separate heads
+        layers = zip(*([m] if isinstance(m, nn.Linear) else [l for l in m if isinstance(l, nn.Linear)] for m in per_task))
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for linears in layers:  # one layer of every task
+            self.weights.append(nn.Parameter(torch.stack([l.weight.T for l in linears]).detach().contiguous()))
+            self.biases.append(nn.Parameter(torch.stack([l.bias for l in linears]).unsqueeze(1).detach()))
+        self.num_tasks = num_tasks
         self.out_dim = out_dim
 
-    @staticmethod
-    def groups_by_task(v: torch.Tensor) -> bool:
-        """Whether forward groups the samples by task (on the CPU) or runs every head on all."""
-        return v.device.type == "cpu"
+    def groups_by_task(self, v: torch.Tensor) -> bool:
+        """Whether forward groups the samples by task (CPU batches of more than a few rows)."""
+        return v.device.type == "cpu" and v.shape[0] * self.num_tasks > ALL_HEADS_MAX_ROWS_X_HEADS
 
     def forward(self, v: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
         """v [B, d], task_id [B] -> [B, out]."""
@@ -51,34 +61,41 @@ class MultiHead(nn.Module):
 
     def forward_all_heads(self, v: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
         """Every head on every sample as batched matmuls, then each sample's own: no host sync."""
-        x = v.expand(len(self.heads), *v.shape)  # [T, B, d]
-        layers = list(zip(*(_linears(head) for head in self.heads)))  # per depth: T Linears
-        for depth, linears in enumerate(layers):
-            weight = torch.stack([layer.weight for layer in linears]).transpose(1, 2)  # [T, in, out]
-            bias = torch.stack([layer.bias for layer in linears]).unsqueeze(1)  # [T, 1, out]
-            x = torch.baddbmm(bias, x, weight)  # [T, B, out]
-            if depth < len(layers) - 1:
-                x = torch.tanh(x)
+        x = v.expand(self.num_tasks, *v.shape)  # [T, B, d]
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            x = torch.baddbmm(b, torch.tanh(x) if i else x, w)  # [T, B, out]
         return x[task_id, torch.arange(v.shape[0], device=v.device)]  # [B, out]
 
     def forward_grouped(self, v: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
         """Samples grouped by task, each group through its own head (group sizes on the host)."""
-        counts = torch.bincount(task_id, minlength=len(self.heads)).tolist()
-        if len(counts) > len(self.heads):
+        counts = torch.bincount(task_id, minlength=self.num_tasks).tolist()
+        if len(counts) > self.num_tasks:
             raise ValueError(
-                f"task id {len(counts) - 1} has no head ({len(self.heads)} heads); "
+                f"task id {len(counts) - 1} has no head ({self.num_tasks} heads); "
                 f"use a module built for this task set"
             )
         if not task_id.numel():
             return v.new_empty(0, self.out_dim)
-        if is_grouped(task_id):  # e.g. the SAC replay's batches, or sorted by MooreNetwork
-            return torch.cat([head(g) for head, g, n in zip(self.heads, torch.split(v, counts), counts) if n])
-        order = torch.argsort(task_id, stable=True)
-        groups = torch.split(v[order], counts)
-        outs = [head(g) for head, g, n in zip(self.heads, groups, counts) if n]
+        # Per task, its [in, out] weight and [1, out] bias of every layer (views: unbind's
+        # backward is one stack per parameter, not T zero-filled copies).
+        weights = list(zip(*(w.unbind(0) for w in self.weights)))
+        biases = list(zip(*(b.unbind(0) for b in self.biases)))
+        grouped = is_grouped(task_id)  # e.g. the SAC replay's batches, or sorted by MooreNetwork
+        order = None if grouped else torch.argsort(task_id, stable=True)
+        groups = torch.split(v if grouped else v[order], counts)
+        outs = torch.cat([_layers(g, weights[t], biases[t]) for t, (g, n) in enumerate(zip(groups, counts)) if n])
+        if grouped:
+            return outs
         out = v.new_empty(v.shape[0], self.out_dim)
-        out[order] = torch.cat(outs)
+        out[order] = outs
         return out
+
+
+def _layers(x: torch.Tensor, weights, biases) -> torch.Tensor:
+    """x @ W + b per layer ([in, out] weights, [1, out] biases), tanh between the layers."""
+    for i, (w, b) in enumerate(zip(weights, biases)):
+        x = torch.addmm(b, torch.tanh(x) if i else x, w)
+    return x
 
 
 class SingleHead(nn.Module):
