@@ -4,8 +4,8 @@ Eager, Gram-Schmidt + the weighted sum + tanh are some 20 elementwise passes ove
 tensors, forward and backward: memory traffic, not arithmetic. On the CPU, for batches of at least
 COMPILED_MIN_ROWS rows (the learner's minibatches, GAE's forward over the train batch),
 torch.compile (Inductor) fuses them into a few C++ loops, forward and backward alike, with the
-same arithmetic (benchmarks/mixing.py: 768 rows, k = 2, d = 1024: 16.9 -> 8.2 ms forward +
-backward; 1792 rows, k = 4: 43 -> 15 ms). Smaller batches (the env runners' and the evaluation's
+same arithmetic (benchmarks/mixing.py, mixing.json: 768 rows, k = 2, d = 1024: 16.2 -> 7.1 ms
+forward + backward; 1792 rows, k = 4: 116 -> 31 ms; MTSAC's [1280, 4, 400]: 27.6 -> 9.5 ms). Smaller batches (the env runners' and the evaluation's
 few rows) stay eager: a compiled call costs more there than it fuses. Compiling takes ~10 s
 once per process (one graph for every batch size, one more without autograd). Where Inductor
 cannot build its kernels (no C++ compiler), a warning says so and the eager code runs.
