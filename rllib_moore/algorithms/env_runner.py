@@ -26,9 +26,10 @@ from ray.rllib.env.env_runner import NUM_ENV_STEP_FAILURES_LIFETIME
 from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
 from ray.rllib.utils.annotations import override
 from ray.rllib.utils.metrics import WEIGHTS_SEQ_NO
+from threadpoolctl import threadpool_limits
 
 from rllib_moore.envs.multitask import OBS, TASK_ID
-from rllib_moore.modules.action_sampling import sample_actions
+from rllib_moore.modules.action_sampling import exploration_dist_inputs, sample_actions
 
 logger = logging.getLogger(__name__)
 RECREATED_ENVS_SEED_STRIDE = 1_000_003  # seed offset of the n-th recreation of a runner's envs
@@ -36,12 +37,14 @@ RECREATED_ENVS_SEED_STRIDE = 1_000_003  # seed offset of the n-th recreation of 
 
 @contextlib.contextmanager
 def single_threaded():
-    """Torch on one thread while stepping envs: a forward of a few rows gains nothing from
-    more threads, and the learner's threads stay as they were."""
+    """Torch and numpy's BLAS on one thread while stepping envs: a forward of a few rows gains
+    nothing from more threads (OpenBLAS's would spin on the learner's core), and the learner's
+    threads stay as they were."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        yield
+        with threadpool_limits(limits=1, user_api="blas"):
+            yield
     finally:
         torch.set_num_threads(threads)
 
@@ -149,13 +152,8 @@ class MultiTaskEnvRunner(SingleAgentEnvRunner):
     @torch.no_grad()
     def _explore_actions(self, obs: list[dict]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Sampled actions and the model outputs the PPO loss needs, one row per sub-env."""
-        batch = {
-            Columns.OBS: {
-                OBS: torch.from_numpy(np.stack([o[OBS] for o in obs])).to(self._device),
-                TASK_ID: torch.tensor([o[TASK_ID] for o in obs], device=self._device),
-            }
-        }
-        dist_inputs = self.module._forward_exploration(batch)[Columns.ACTION_DIST_INPUTS]  # no train/eval toggling
+        task_ids = np.array([o[TASK_ID] for o in obs])
+        dist_inputs = exploration_dist_inputs(self.module, np.stack([o[OBS] for o in obs]), task_ids, self._device)
         actions, logp = sample_actions(self.module.get_exploration_action_dist_cls(), dist_inputs)
         extra = {
             Columns.ACTION_DIST_INPUTS: dist_inputs.cpu().numpy(),

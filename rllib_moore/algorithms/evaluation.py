@@ -23,7 +23,7 @@ from ray.rllib.utils.metrics.metrics_logger import MetricsLogger
 from rllib_moore.envs.multitask import OBS, TASK_ID, TaskSet, task_set_of
 from rllib_moore.algorithms.callbacks import PER_TASK
 from rllib_moore.algorithms.env_runner import single_threaded
-from rllib_moore.modules.action_sampling import sample_actions
+from rllib_moore.modules.action_sampling import exploration_dist_inputs, sample_actions
 
 
 class PerTaskEvaluator:
@@ -90,13 +90,9 @@ class PerTaskEvaluator:
 
     @torch.no_grad()
     def _actions(self, module, obs: list[dict], device) -> np.ndarray:
-        batch = {
-            Columns.OBS: {
-                OBS: torch.as_tensor(np.stack([o[OBS] for o in obs]), device=device),
-                TASK_ID: torch.as_tensor([o[TASK_ID] for o in obs], device=device),
-            }
-        }
-        dist_inputs = module._forward_exploration(batch)[Columns.ACTION_DIST_INPUTS].cpu()  # the generator's device
+        task_ids = np.array([o[TASK_ID] for o in obs])
+        dist_inputs = exploration_dist_inputs(module, np.stack([o[OBS] for o in obs]), task_ids, device)
+        dist_inputs = dist_inputs.cpu()  # the generator's device
         return sample_actions(module.get_exploration_action_dist_cls(), dist_inputs, self._generator)[0].numpy()
 
 

@@ -1,16 +1,31 @@
-"""Actions and their log-probabilities from a module's action-distribution inputs.
+"""The env runners' and the evaluation's step: a module's action-distribution inputs for a few
+rows, and actions with their log-probabilities drawn from them.
 
-The env runners and the evaluation draw one action per row every step; building RLlib's
-TorchCategorical (a torch.distributions.Categorical, with its argument checks) costs ~170 us
-a step for 3 rows here, the few tensor ops below ~60 us. Same distributions as RLlib's.
+They draw one action per row every step; building RLlib's TorchCategorical (a
+torch.distributions.Categorical, with its argument checks) costs ~170 us a step for 3 rows
+here, the few tensor ops below ~60 us. Same distributions as RLlib's.
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
+from ray.rllib.core.columns import Columns
 from ray.rllib.core.distribution.torch.torch_distribution import TorchCategorical, TorchSquashedGaussian
 
+from rllib_moore.envs.multitask import OBS, TASK_ID
 from rllib_moore.modules.sac_module import squashed_gaussian
+
+
+def exploration_dist_inputs(module, obs: np.ndarray, task_id: np.ndarray, device: torch.device) -> torch.Tensor:
+    """module._forward_exploration's action-distribution inputs for these rows ([B, ...], [B]):
+    computed in numpy where the module offers it (numpy_actor, modules/numpy_network.py)."""
+    numpy_actor = getattr(module, "numpy_actor", None)
+    forward = numpy_actor(len(obs)) if numpy_actor is not None else None
+    if forward is not None:
+        return torch.from_numpy(forward(obs, task_id))
+    batch = {Columns.OBS: {OBS: torch.as_tensor(obs, device=device), TASK_ID: torch.as_tensor(task_id, device=device)}}
+    return module._forward_exploration(batch)[Columns.ACTION_DIST_INPUTS]
 
 
 def categorical(logits: torch.Tensor, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:

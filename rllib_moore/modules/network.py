@@ -33,6 +33,7 @@ class NetworkConfig:
     first_expert: int = 0  # the expert Gram-Schmidt starts from (the paper's u1/u2/u3 ablation)
     transfer_from: str | None = None  # a checkpoint whose experts are loaded and frozen (rllib_moore/transfer.py)
     compiled_mixing: bool = True  # fuse Gram-Schmidt + mix + tanh with torch.compile for large CPU batches (modules/mixing.py)
+    numpy_inference: bool = True  # env runners' and evaluation's forward of conv experts in numpy (modules/numpy_network.py)
 
     @classmethod
     def from_model_config(cls, model_config: dict) -> "NetworkConfig":
@@ -49,8 +50,9 @@ class NetworkConfig:
             raise ValueError(f"num_experts={cfg.num_experts!r} is invalid; set num_experts to an integer >= 1")
         if not isinstance(cfg.first_expert, int) or not 0 <= cfg.first_expert < cfg.k:
             raise ValueError(f"first_expert={cfg.first_expert!r} is invalid; use an expert index 0..{cfg.k - 1}")
-        if not isinstance(cfg.compiled_mixing, bool):
-            raise ValueError(f"compiled_mixing={cfg.compiled_mixing!r} is invalid; use true or false")
+        for flag in ("compiled_mixing", "numpy_inference"):
+            if not isinstance(getattr(cfg, flag), bool):
+                raise ValueError(f"{flag}={getattr(cfg, flag)!r} is invalid; use true or false")
         if cfg.task_encoder_init not in ("default", "xavier"):
             raise ValueError(
                 f"task_encoder_init={cfg.task_encoder_init!r} is invalid; use 'default' or 'xavier'"

@@ -15,6 +15,7 @@ from ray.rllib.utils.annotations import override
 from rllib_moore.envs.multitask import OBS, TASK_ID
 from rllib_moore.modules.experts import ConvExperts, MLPExperts
 from rllib_moore.modules.network import MooreNetwork, NetworkConfig, check_num_experts
+from rllib_moore.modules.numpy_network import NumpyNetwork, numpy_forward
 from rllib_moore.transfer import load_frozen_experts
 
 
@@ -54,6 +55,11 @@ class MoorePPOTorchRLModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
     def _forward(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
         obs = batch[Columns.OBS]
         return {Columns.ACTION_DIST_INPUTS: self.actor(obs[OBS], obs[TASK_ID].long())}
+
+    def numpy_actor(self, rows: int) -> NumpyNetwork | None:
+        """The actor's forward in numpy for a batch of `rows` (env runners, evaluation), or None
+        where _forward_exploration serves (modules/numpy_network.py)."""
+        return numpy_forward(self.actor, rows)
 
     def compute_values(self, batch: dict[str, Any], embeddings: Any = None) -> torch.Tensor:
         """V(s, c): [B]."""
