@@ -27,6 +27,7 @@ from rllib_moore.modules.heads import MultiHead, SingleHead
 GS_EPS = 1e-8  # as rllib_moore.modules.gram_schmidt: norms are sqrt(max(||v||^2, eps^2))
 FEW_ROWS = 8  # up to this many rows, each row runs its own head as matrix-vector products
 MAX_ROWS = 128  # larger batches run the torch forward (oneDNN), faster there
+TORCH_MATMUL_MIN_MACS = 1_000_000  # 2-d matmuls this big run on torch's BLAS, faster there
 
 
 class NumpyNetwork:
@@ -59,6 +60,8 @@ class NumpyNetwork:
             self.head_weights = [_numpy(w) for w in net.head.weights]  # [T, in, out] per layer
             self.head_biases = [_numpy(b)[:, 0] for b in net.head.biases]  # [T, out]
             self.head_weights[0] = np.ascontiguousarray(self.head_weights[0][:, self.torch_feature])
+            self.task_heads = [([w[t] for w in self.head_weights], [b[t] for b in self.head_biases])
+                               for t in range(len(self.head_weights[0]))]  # per task: its layers' views
         else:
             linears = [m for m in net.head.head.modules() if isinstance(m, torch.nn.Linear)]
             self.head_weights = [_numpy(l.weight).T.copy() for l in linears]  # [in, out] per layer
@@ -81,21 +84,24 @@ class NumpyNetwork:
         """x [B, C, H, W] float32, task_id [B] int -> the network's output [B, out]."""
         u = self.expert_outputs(x)  # [k, B, d]
         if self.task_weights is None:
-            v = np.tanh(u[0])
+            v = _tanh(u[0].copy())
         else:
             w = self.task_weights[task_id].T  # [k, B]
             if self.order is not None:
                 u, w = u[self.order], w[self.order]
             if self.orthogonalise:
                 u = gram_schmidt(u)
-            v = np.tanh(np.einsum("kb,kbd->bd", w, u))  # [B, d]
+            mix = w[0][:, None] * u[0]  # [B, d]
+            for w_i, u_i in zip(w[1:], u[1:]):
+                mix += w_i[:, None] * u_i
+            v = _tanh(mix)
         return self.heads(v, task_id)
 
     def expert_outputs(self, x: np.ndarray) -> np.ndarray:
         """[B, C, H, W] -> [k, B, d], features in (y, x, c) order."""
         b = x.shape[0]
         h = _patches(x.transpose(0, 2, 3, 1))  # [B, H', W', 4C]
-        h = h.reshape(-1, h.shape[-1]) @ self.conv_weights[0]  # [B H' W', 16k]
+        h = _matmul(h.reshape(-1, h.shape[-1]), self.conv_weights[0])  # [B H' W', 16k]
         h += self.conv_biases[0]
         np.maximum(h, 0, out=h)
         size = x.shape[2] - 1
@@ -103,7 +109,7 @@ class NumpyNetwork:
         for i in (1, 2):
             p = _patches(h)  # [k, B, H'', W'', 4C]
             size -= 1
-            h = np.matmul(p.reshape(self.k, -1, p.shape[-1]), self.conv_weights[i])  # [k, B H'' W'', C']
+            h = _matmul(p.reshape(self.k, -1, p.shape[-1]), self.conv_weights[i])  # [k, B H'' W'', C']
             h += self.conv_biases[i]
             if i == 1:
                 np.maximum(h, 0, out=h)
@@ -118,23 +124,24 @@ class NumpyNetwork:
         out = np.empty((v.shape[0], self.head_weights[-1].shape[-1]), dtype=v.dtype)
         if v.shape[0] <= FEW_ROWS:  # matrix-vector products: a few-row matmul would pack each weight first
             for row, t in enumerate(task_id):
-                out[row] = _mlp(v[row], [w[t] for w in self.head_weights], [b[t] for b in self.head_biases])
+                out[row] = _mlp(v[row], *self.task_heads[t])
             return out
         for t in np.unique(task_id):
             rows = np.flatnonzero(task_id == t)
-            out[rows] = _mlp(v[rows], [w[t] for w in self.head_weights], [b[t] for b in self.head_biases])
+            out[rows] = _mlp(v[rows], *self.task_heads[t])
         return out
 
 
-def gram_schmidt(u: np.ndarray) -> np.ndarray:
-    """rllib_moore.modules.gram_schmidt in numpy, on [k, B, d] (expert-major)."""
+def gram_schmidt(u: np.ndarray) -> list[np.ndarray]:
+    """rllib_moore.modules.gram_schmidt in numpy, on [k, B, d] (expert-major): the k orthonormalised [B, d]."""
     basis = []
     for u_i in u:
         v = u_i
         for v_j in basis:
-            v = v - np.einsum("bd,bd->b", v_j, u_i)[:, None] * v_j
-        basis.append(v / np.sqrt(np.maximum(np.einsum("bd,bd->b", v, v), GS_EPS * GS_EPS))[:, None])
-    return np.stack(basis)
+            v = v - np.vecdot(v_j, u_i)[:, None] * v_j
+        v = v / np.sqrt(np.maximum(np.vecdot(v, v), GS_EPS * GS_EPS))[:, None]
+        basis.append(v)
+    return basis  # k arrays [B, d]
 
 
 def _patches(h: np.ndarray) -> np.ndarray:
@@ -147,8 +154,26 @@ def _patches(h: np.ndarray) -> np.ndarray:
 def _mlp(x: np.ndarray, weights: list[np.ndarray], biases: list[np.ndarray]) -> np.ndarray:
     """x @ W + b per layer, tanh between the layers (as the heads' nn.Sequential)."""
     for i, (w, b) in enumerate(zip(weights, biases)):
-        x = (np.tanh(x) if i else x) @ w + b
+        x = _matmul(_tanh(x) if i else x, w)
+        x += b
     return x
+
+
+def _tanh(x: np.ndarray) -> np.ndarray:
+    """tanh in place; large arrays by torch, whose float32 tanh is ~1.5x faster here than numpy's."""
+    if x.size >= 2048:
+        torch.from_numpy(x).tanh_()
+        return x
+    return np.tanh(x, out=x)
+
+
+def _matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a @ b; large 2-d ones (the heads of the evaluation's batches) through torch (zero-copy),
+    whose BLAS is ~1.4x faster there. Small ones and the experts' stacked [k, n, m] matmuls are
+    faster in numpy (its lower fixed cost; torch's bmm was slower on these shapes)."""
+    if a.ndim == 2 and b.ndim == 2 and a.shape[0] * a.shape[1] * b.shape[1] >= TORCH_MATMUL_MIN_MACS:
+        return torch.from_numpy(a).mm(torch.from_numpy(b)).numpy()
+    return a @ b
 
 
 def _numpy(p: torch.Tensor) -> np.ndarray:
