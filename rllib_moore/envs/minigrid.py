@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+from itertools import chain
 
 import gymnasium as gym
 import numpy as np
@@ -28,21 +29,21 @@ def fast_gen_obs(env) -> dict:
     world = []  # the view's cells in world orientation, [x][y] flattened: (type, colour, state)
     for x in range(top_x, top_x + n):
         if 0 <= x < width:
-            world.extend(
+            world += [
                 (_EMPTY if (v := cells[y * width + x]) is None else v.encode()) if 0 <= y < height else _WALL
                 for y in range(top_y, top_y + n)
-            )
+            ]
         else:
-            world.extend([_WALL] * n)
+            world += [_WALL] * n
     view = [world[k] for k in _rotation(n, env.agent_dir)]  # [i][j] flattened, as the agent sees it
     agent = (n // 2) * n + n - 1  # the agent's cell (n // 2, n - 1)
     if not env.see_through_walls:
         # Only walls and closed doors hide what lies behind them (WorldObj.see_behind).
-        opaque = bytes(t == _WALL[0] or (t == _DOOR and state != 0) for t, _, state in view)
+        opaque = bytes([t == _WALL[0] or (t == _DOOR and state != 0) for t, _, state in view])
         seen = _visibility(opaque, n, n // 2, n - 1)
         view = [cell if visible else _UNSEEN for cell, visible in zip(view, seen)]
     view[agent] = env.carrying.encode() if env.carrying else _EMPTY
-    image = np.frombuffer(bytearray(b for cell in view for b in cell), dtype=np.uint8).reshape(n, n, 3)
+    image = np.frombuffer(bytearray(chain.from_iterable(view)), dtype=np.uint8).reshape(n, n, 3)
     return {"image": image, "direction": env.agent_dir, "mission": env.mission}
 
 
