@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
+from timing import median_time
 
 BATCHES = (3, 7, 12, 16, 48, 768)
 
@@ -25,14 +25,7 @@ def measure(repeats: int, num_experts: int) -> dict:
     net = ConvExperts(num_experts, (3, 7, 7)).net  # the layers alone, without ConvExperts' backend choice
 
     def median_us(fn, n: int) -> float:
-        for _ in range(max(3, n // 20)):
-            fn()
-        times = []
-        for _ in range(n):
-            start = time.perf_counter()
-            fn()
-            times.append(time.perf_counter() - start)
-        return sorted(times)[len(times) // 2] * 1e6
+        return median_time(fn, n, warmup=max(3, n // 20)) * 1e6
 
     out = {}
     with torch.no_grad():

@@ -9,22 +9,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 
 import torch
 
 from rllib_moore.modules.heads import ALL_HEADS_MAX_ROWS_X_HEADS, MultiHead
+from timing import median_time
 
 
 def median_ms(fn, repeats: int) -> float:
-    for _ in range(3):
-        fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return sorted(times)[len(times) // 2] * 1e3
+    return median_time(fn, repeats) * 1e3
 
 
 def main() -> None:

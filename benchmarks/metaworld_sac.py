@@ -18,7 +18,6 @@ import argparse
 import json
 import platform
 import statistics
-import time
 
 import numpy as np
 import torch
@@ -29,6 +28,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from rllib_moore.algorithms import MTSACConfig
 from rllib_moore.algorithms.replay import TaskBalancedReplay
 from rllib_moore.envs.multitask import register_envs, task_set_of
+from timing import timed
 
 SCHEDULE_ENV_STEPS = 20_000_000  # MT10: 2M vector steps, 2M updates (REFERENCE.md)
 
@@ -39,12 +39,6 @@ def config(threads: int, gpus: int, num_experts: int) -> MTSACConfig:
     cfg.update_from_dict({"learner_num_threads": threads, "num_gpus_per_learner": gpus, "seed": 0})
     cfg.validate()
     return cfg
-
-
-def timed(fn) -> float:
-    start = time.perf_counter()
-    fn()
-    return time.perf_counter() - start
 
 
 def main() -> None:

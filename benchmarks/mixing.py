@@ -15,13 +15,13 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from rllib_moore.modules import mixing
+from timing import timed
 
 SHAPES = {  # name: (rows, k, d)
     "MT3 MTPPO minibatch (k=2, CNN)": (768, 2, 1024),
@@ -29,12 +29,6 @@ SHAPES = {  # name: (rows, k, d)
     "MT10 MTSAC batch (k=4, MLP)": (1280, 4, 400),
 }
 EAGER_ONLY = 10**12  # COMPILED_MIN_ROWS that no batch reaches
-
-
-def timed(fn) -> float:
-    start = time.perf_counter()
-    fn()
-    return time.perf_counter() - start
 
 
 def kernel_times(rows: int, k: int, d: int, rounds: int, reps: int) -> dict:

@@ -24,17 +24,11 @@ from threadpoolctl import threadpool_limits
 from rllib_moore.modules.experts import ConvExperts
 from rllib_moore.modules.network import MooreNetwork, NetworkConfig
 from rllib_moore.modules.numpy_network import NumpyNetwork
+from timing import median_time
 
 
 def median_us(fn, repeats: int) -> float:
-    for _ in range(20):
-        fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return float(np.median(times) * 1e6)
+    return median_time(fn, repeats, warmup=20) * 1e6
 
 
 def forward_times(rounds: int) -> list[dict]:

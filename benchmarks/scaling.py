@@ -22,6 +22,7 @@ import ray
 
 from rllib_moore.algorithms import MTPPOConfig, MTSACConfig
 from rllib_moore.envs import register_envs
+from timing import timed
 
 SAC_SMALL = {"learning_starts_per_task": 10, "steps_per_iteration": 20, "eval_episodes_per_task": 1,
              "replay_capacity_per_task": 10_000}
@@ -62,12 +63,6 @@ def iteration_times(config, rounds: int) -> list[float]:
         return [timed(algo.train) for _ in range(rounds)]
     finally:
         algo.stop()
-
-
-def timed(fn) -> float:
-    start = time.perf_counter()
-    fn()
-    return time.perf_counter() - start
 
 
 def main() -> None:
