@@ -396,6 +396,12 @@ def test_bad_task_encoder_init(minigrid_space):
         build(minigrid_space, task_encoder_init="orthogonal")
 
 
+@pytest.mark.parametrize("flag", ["compiled_mixing", "numpy_inference"])
+def test_bad_flag(minigrid_space, flag):
+    with pytest.raises(ValueError, match=f"{flag}='yes' is invalid; use true or false"):
+        build(minigrid_space, **{flag: "yes"})
+
+
 def test_obs_space_without_task_id():
     with pytest.raises(ValueError, match="task id"):
         build(gym.spaces.Box(0, 255, (3, 7, 7), np.float32))
