@@ -35,8 +35,8 @@ class NumpyNetwork:
 
     def __init__(self, net: torch.nn.Module):
         cfg, k = net.cfg, net.cfg.k
-        self.parameters = list(net.parameters())
-        self.versions = [p._version for p in self.parameters]  # in-place writes (weight syncs) bump these
+        self.source_parameters = list(net.parameters())
+        self.versions = [p._version for p in self.source_parameters]  # in-place writes (weight syncs) bump these
         self.k = k
         self.order = net.gram_schmidt_order() if net.orthogonalise and cfg.first_expert else None
         self.orthogonalise = net.orthogonalise
@@ -78,7 +78,7 @@ class NumpyNetwork:
 
     def is_current(self) -> bool:
         """Whether no parameter was written since the snapshot was taken."""
-        return all(p._version == v for p, v in zip(self.parameters, self.versions))
+        return all(p._version == v for p, v in zip(self.source_parameters, self.versions))
 
     def __call__(self, x: np.ndarray, task_id: np.ndarray) -> np.ndarray:
         """x [B, C, H, W] float32, task_id [B] int -> the network's output [B, out]."""
