@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import time
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +23,7 @@ from threadpoolctl import threadpool_limits
 from rllib_moore.modules.experts import ConvExperts
 from rllib_moore.modules.network import MooreNetwork, NetworkConfig
 from rllib_moore.modules.numpy_network import NumpyNetwork
-from timing import median_time
+from timing import median_time, timed
 
 
 def median_us(fn, repeats: int) -> float:
@@ -76,9 +75,7 @@ def sampling_times(rounds: int) -> dict:
         times = {"numpy": [], "torch": []}
         for _ in range(rounds):
             for flag, name in ((True, "numpy"), (False, "torch")):
-                start = time.perf_counter()
-                algos[flag].env_runner.sample(num_timesteps=steps)
-                times[name].append(time.perf_counter() - start)
+                times[name].append(timed(lambda: algos[flag].env_runner.sample(num_timesteps=steps)))
     finally:
         for algo in algos.values():
             algo.stop()

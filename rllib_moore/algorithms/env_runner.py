@@ -28,7 +28,6 @@ from ray.rllib.utils.annotations import override
 from ray.rllib.utils.metrics import WEIGHTS_SEQ_NO
 from threadpoolctl import threadpool_limits
 
-from rllib_moore.envs.multitask import OBS, TASK_ID
 from rllib_moore.modules.action_sampling import exploration_dist_inputs, sample_actions
 
 logger = logging.getLogger(__name__)
@@ -152,8 +151,7 @@ class MultiTaskEnvRunner(SingleAgentEnvRunner):
     @torch.no_grad()
     def _explore_actions(self, obs: list[dict]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Sampled actions and the model outputs the PPO loss needs, one row per sub-env."""
-        task_ids = np.array([o[TASK_ID] for o in obs])
-        dist_inputs = exploration_dist_inputs(self.module, np.stack([o[OBS] for o in obs]), task_ids, self._device)
+        dist_inputs = exploration_dist_inputs(self.module, obs, self._device)
         actions, logp = sample_actions(self.module.get_exploration_action_dist_cls(), dist_inputs)
         extra = {
             Columns.ACTION_DIST_INPUTS: dist_inputs.cpu().numpy(),

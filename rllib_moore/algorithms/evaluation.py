@@ -90,9 +90,7 @@ class PerTaskEvaluator:
 
     @torch.no_grad()
     def _actions(self, module, obs: list[dict], device) -> np.ndarray:
-        task_ids = np.array([o[TASK_ID] for o in obs])
-        dist_inputs = exploration_dist_inputs(module, np.stack([o[OBS] for o in obs]), task_ids, device)
-        dist_inputs = dist_inputs.cpu()  # the generator's device
+        dist_inputs = exploration_dist_inputs(module, obs, device).cpu()  # the generator's device
         return sample_actions(module.get_exploration_action_dist_cls(), dist_inputs, self._generator)[0].numpy()
 
 

@@ -17,9 +17,11 @@ from rllib_moore.envs.multitask import OBS, TASK_ID
 from rllib_moore.modules.sac_module import squashed_gaussian
 
 
-def exploration_dist_inputs(module, obs: np.ndarray, task_id: np.ndarray, device: torch.device) -> torch.Tensor:
-    """module._forward_exploration's action-distribution inputs for these rows ([B, ...], [B]):
+def exploration_dist_inputs(module, observations: list[dict], device: torch.device) -> torch.Tensor:
+    """module._forward_exploration's action-distribution inputs [B, ...] for B task-id observations:
     computed in numpy where the module offers it (numpy_actor, modules/numpy_network.py)."""
+    obs = np.stack([o[OBS] for o in observations])
+    task_id = np.array([o[TASK_ID] for o in observations])
     numpy_actor = getattr(module, "numpy_actor", None)
     forward = numpy_actor(len(obs)) if numpy_actor is not None else None
     if forward is not None:

@@ -84,7 +84,7 @@ class NumpyNetwork:
         """x [B, C, H, W] float32, task_id [B] int -> the network's output [B, out]."""
         u = self.expert_outputs(x)  # [k, B, d]
         if self.task_weights is None:
-            v = _tanh(u[0].copy())
+            v = _tanh(u[0])  # u is this call's own array
         else:
             w = self.task_weights[task_id].T  # [k, B]
             if self.order is not None:
