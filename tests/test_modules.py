@@ -298,6 +298,61 @@ def test_conv_experts_agree_across_convolution_backends():
     torch.testing.assert_close(experts(few), many[:NATIVE_CONV_MAX_ROWS], rtol=1e-5, atol=1e-5)
     for few_grad, p in zip(few_grads, experts.parameters()):
         torch.testing.assert_close(few_grad, p.grad, rtol=1e-4, atol=1e-4)
+
+
+@pytest.fixture(scope="module")
+def minigrid_views() -> torch.Tensor:
+    """400 observations of random MT3 rollouts (resets included), [400, 3, 7, 7]."""
+    task_set = get_task_set("minigrid/MT3")
+    rng = np.random.default_rng(0)
+    views = []
+    for task in range(task_set.num_tasks):
+        env = task_set.make(task)
+        obs, _ = env.reset(seed=task)
+        for _ in range(400 // task_set.num_tasks + 1):
+            views.append(obs["obs"])
+            obs, _, terminated, truncated, _ = env.step(int(rng.integers(NUM_ACTIONS)))
+            if terminated or truncated:
+                obs, _ = env.reset()
+        env.close()
+    return torch.from_numpy(np.stack(views[:400]))
+
+
+def test_conv_experts_on_distinct_windows_equal_the_dense_convolution(minigrid_views):
+    """Many MiniGrid rows run the CNN once per distinct 4x4 window: the dense values and gradients."""
+    from rllib_moore.modules.experts import DISTINCT_WINDOWS_MIN_ROWS, distinct_windows
+
+    assert len(minigrid_views) >= DISTINCT_WINDOWS_MIN_ROWS
+    windows, index = distinct_windows(minigrid_views)  # the path is taken: the views repeat their windows
+    assert windows.shape[1:] == (3, 4, 4) and index.shape == (400 * 16,) and len(windows) < 400 * 16 / 5
+    torch.manual_seed(0)
+    experts = ConvExperts(2, (3, 7, 7))
+    weights = torch.randn(400, 2, 1024)
+    outputs, grads = {}, {}
+    for name, forward in (("windows", experts), ("dense", lambda x: experts._flatten(experts.net(x)))):
+        experts.zero_grad()
+        outputs[name] = forward(minigrid_views)
+        (outputs[name] * weights).sum().backward()
+        grads[name] = [p.grad.clone() for p in experts.parameters()]
+    torch.testing.assert_close(outputs["windows"], outputs["dense"], rtol=1e-6, atol=1e-6)
+    for windows_grad, dense_grad in zip(grads["windows"], grads["dense"]):  # sums over 6400 windows, in another order
+        torch.testing.assert_close(windows_grad, dense_grad, rtol=1e-4, atol=1e-5 * float(dense_grad.abs().max()))
+
+
+def test_distinct_rows_is_exact_or_none():
+    """distinct[index] rebuilds the rows; a hash collision, a NaN or too many distinct rows give None."""
+    from rllib_moore.modules.experts import distinct_rows, distinct_windows
+
+    torch.manual_seed(0)
+    rows = torch.randint(0, 3, (500, 4)).float()  # at most 81 distinct rows
+    distinct, index = distinct_rows(rows)
+    assert torch.equal(distinct[index], rows) and len(distinct) == len(torch.unique(rows, dim=0))
+    assert distinct_rows(rows, multipliers=torch.zeros(4, dtype=torch.int64)) is None  # every row one key
+    with_nan = rows.clone()
+    with_nan[7, 2] = float("nan")
+    assert distinct_rows(with_nan) is None
+    assert distinct_rows(torch.rand(500, 4), max_fraction=0.2) is None
+    assert distinct_windows(torch.zeros(4, 3, 7, 7, dtype=torch.float64)) is None  # float32 only
     assert torch.backends.mkldnn.enabled  # the backend switch does not leak out
 
 

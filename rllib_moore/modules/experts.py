@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from contextlib import contextmanager
 
 import torch
@@ -32,12 +33,83 @@ class ConvExperts(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         """obs [B, 3, 7, 7] -> expert outputs [B, k, 1024]."""
-        if obs.device.type == "cpu" and obs.shape[0] <= NATIVE_CONV_MAX_ROWS:
-            with _native_convolution():
-                h = self.net(obs)  # [B, 64k, 4, 4]
-        else:
-            h = self.net(obs)
+        if obs.device.type == "cpu":
+            if obs.shape[0] <= NATIVE_CONV_MAX_ROWS:
+                with _native_convolution():
+                    return self._flatten(self.net(obs))
+            if obs.shape[0] >= DISTINCT_WINDOWS_MIN_ROWS:
+                found = distinct_windows(obs)
+                if found is not None:
+                    return self._forward_on_windows(obs.shape, *found)
+        return self._flatten(self.net(obs))
+
+    def _flatten(self, h: torch.Tensor) -> torch.Tensor:
+        """[B, 64k, H-3, W-3] -> [B, k, 64 (H-3) (W-3)], each expert's features in (channel, y, x) order."""
         return h.reshape(h.shape[0], self.num_experts, self.out_dim)
+
+    def _forward_on_windows(self, shape: torch.Size, windows: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+        """The same output, the CNN run once per distinct window: windows [U, C, 4, 4], index [B P] -> [B, k, 64 P]."""
+        b, _, h, w = shape
+        out = self.net(windows).reshape(len(windows), -1)  # [U, 64k]: the CNN's output at a window's position
+        out = out.index_select(0, index)  # [B P, 64k], P = (H-3)(W-3) positions, row-major
+        out = out.view(b, h - 3, w - 3, self.num_experts, 64).permute(0, 3, 4, 1, 2)  # [B, k, 64, H-3, W-3]
+        return out.reshape(b, self.num_experts, self.out_dim)
+
+
+# Each output of the three 2x2 convolutions depends on a 4x4 window of the input alone, and
+# MiniGrid's symbolic views repeat their windows: a learner minibatch of MT3's (768 views,
+# 12288 windows) holds ~630 distinct ones, a train batch of 6000 views ~700. Running the CNN
+# once per distinct window (a [U, C, 4, 4] batch) and gathering gives the same outputs; the
+# backward of the gather adds the gradients of equal windows. Forward + backward at 768 rows:
+# 46 -> 18 ms (benchmarks/distinct_windows.py). Below ~200 rows, or when more than a fifth of the
+# windows are distinct (images that do not repeat), the dense convolution is faster.
+WINDOW = 4
+DISTINCT_WINDOWS_MIN_ROWS = 192
+DISTINCT_WINDOWS_MAX_FRACTION = 0.2
+
+
+def distinct_windows(obs: torch.Tensor, max_fraction: float = DISTINCT_WINDOWS_MAX_FRACTION):
+    """obs [B, C, H, W] float32 -> (distinct windows [U, C, 4, 4], index [B P] into them), or None.
+
+    None where more than max_fraction of the B P windows are distinct, or obs is not float32.
+    """
+    if obs.dtype != torch.float32:
+        return None
+    c = obs.shape[1]
+    windows = obs.unfold(2, WINDOW, 1).unfold(3, WINDOW, 1)  # [B, C, H-3, W-3, 4, 4]
+    windows = windows.permute(0, 2, 3, 1, 4, 5).reshape(-1, c * WINDOW * WINDOW)  # [B P, C 16]
+    found = distinct_rows(windows, max_fraction)
+    if found is None:
+        return None
+    rows, index = found
+    return rows.view(-1, c, WINDOW, WINDOW), index
+
+
+def distinct_rows(rows: torch.Tensor, max_fraction: float = 1.0, multipliers: torch.Tensor | None = None):
+    """rows [N, D] float32 -> (distinct rows [U, D], index [N] with distinct[index] == rows), or None.
+
+    Rows are grouped by a 64-bit hash of their bits, then checked equal to their group's
+    representative, so the result is exact: a hash collision (or a NaN) returns None, as does
+    U > max_fraction N. `multipliers` ([D] int64) replaces the hash's constants (for tests).
+    """
+    bits = rows.contiguous().view(torch.int32).to(torch.int64)  # [N, D]
+    bits = bits ^ (bits >> 16)  # the float's high bits (sign, exponent) into the low ones
+    keys = (bits * (_hash_multipliers(rows.shape[1]) if multipliers is None else multipliers)).sum(1)  # [N], wraps mod 2^64
+    keys, index = torch.unique(keys, return_inverse=True)
+    if len(keys) > max_fraction * len(rows):
+        return None
+    first = torch.empty(len(keys), dtype=torch.int64).scatter_(0, index, torch.arange(len(rows)))  # a row of each key
+    distinct = rows.index_select(0, first)
+    if not torch.equal(distinct.index_select(0, index), rows):
+        return None
+    return distinct, index
+
+
+@functools.lru_cache(maxsize=None)
+def _hash_multipliers(dim: int) -> torch.Tensor:
+    """dim odd 63-bit constants, the same in every process (a private generator: the global RNG is untouched)."""
+    generator = torch.Generator().manual_seed(dim)
+    return torch.randint(1, 2**62, (dim,), generator=generator, dtype=torch.int64) * 2 + 1
 
 
 # oneDNN's CPU convolution has a fixed cost of ~0.2 ms a call: for the env runners' few rows
