@@ -301,27 +301,29 @@ def test_conv_experts_agree_across_convolution_backends():
 
 
 @pytest.fixture(scope="module")
-def minigrid_views() -> torch.Tensor:
-    """400 observations of random MT3 rollouts (resets included), [400, 3, 7, 7]."""
+def minigrid_batch() -> tuple[torch.Tensor, torch.Tensor]:
+    """400 observations of random MT3 rollouts (resets included) and their task ids: [400, 3, 7, 7], [400]."""
     task_set = get_task_set("minigrid/MT3")
     rng = np.random.default_rng(0)
-    views = []
+    views, tasks = [], []
     for task in range(task_set.num_tasks):
         env = task_set.make(task)
         obs, _ = env.reset(seed=task)
         for _ in range(400 // task_set.num_tasks + 1):
             views.append(obs["obs"])
+            tasks.append(obs["task_id"])
             obs, _, terminated, truncated, _ = env.step(int(rng.integers(NUM_ACTIONS)))
             if terminated or truncated:
                 obs, _ = env.reset()
         env.close()
-    return torch.from_numpy(np.stack(views[:400]))
+    return torch.from_numpy(np.stack(views[:400])), torch.tensor(tasks[:400])
 
 
-def test_conv_experts_on_distinct_windows_equal_the_dense_convolution(minigrid_views):
+def test_conv_experts_on_distinct_windows_equal_the_dense_convolution(minigrid_batch):
     """Many MiniGrid rows run the CNN once per distinct 4x4 window: the dense values and gradients."""
     from rllib_moore.modules.experts import DISTINCT_WINDOWS_MIN_ROWS, distinct_windows
 
+    minigrid_views = minigrid_batch[0]
     assert len(minigrid_views) >= DISTINCT_WINDOWS_MIN_ROWS
     windows, index = distinct_windows(minigrid_views)  # the path is taken: the views repeat their windows
     assert windows.shape[1:] == (3, 4, 4) and index.shape == (400 * 16,) and len(windows) < 400 * 16 / 5
@@ -341,7 +343,8 @@ def test_conv_experts_on_distinct_windows_equal_the_dense_convolution(minigrid_v
 
 def test_distinct_rows_is_exact_or_none():
     """distinct[index] rebuilds the rows; a hash collision, a NaN or too many distinct rows give None."""
-    from rllib_moore.modules.experts import distinct_rows, distinct_windows
+    from rllib_moore.modules.distinct import distinct_rows
+    from rllib_moore.modules.experts import distinct_windows
 
     torch.manual_seed(0)
     rows = torch.randint(0, 3, (500, 4)).float()  # at most 81 distinct rows
@@ -353,6 +356,30 @@ def test_distinct_rows_is_exact_or_none():
     assert distinct_rows(with_nan) is None
     assert distinct_rows(torch.rand(500, 4), max_fraction=0.2) is None
     assert distinct_windows(torch.zeros(4, 3, 7, 7, dtype=torch.float64)) is None  # float32 only
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_network_on_distinct_rows_equals_every_row(minigrid_batch, method):
+    """Repeated (view, task) rows are computed once: the values and gradients of computing every row."""
+    from rllib_moore.modules.distinct import distinct_inputs
+    from rllib_moore.modules.network import DISTINCT_ROWS_MAX_FRACTION, DISTINCT_ROWS_MIN_ROWS
+
+    views, tasks = minigrid_batch
+    assert len(views) >= DISTINCT_ROWS_MIN_ROWS
+    distinct_views, distinct_tasks, index = distinct_inputs(views, tasks, DISTINCT_ROWS_MAX_FRACTION)
+    assert len(distinct_views) < len(views) and torch.equal(distinct_tasks[index], tasks)
+    torch.manual_seed(0)
+    net = MooreNetwork(ConvExperts(2, (3, 7, 7)), 3, NUM_ACTIONS, NetworkConfig(method=method, num_experts=2))
+    weights = torch.randn(len(views), NUM_ACTIONS)
+    outputs, grads = {}, {}
+    for name, forward in (("distinct", net), ("every", net._forward)):
+        net.zero_grad()
+        outputs[name] = forward(views, tasks)
+        (outputs[name] * weights).sum().backward()
+        grads[name] = [p.grad.clone() for p in net.parameters()]
+    torch.testing.assert_close(outputs["distinct"], outputs["every"], rtol=1e-5, atol=1e-6)
+    for distinct_grad, every_grad in zip(grads["distinct"], grads["every"]):
+        torch.testing.assert_close(distinct_grad, every_grad, rtol=1e-4, atol=1e-5 * float(every_grad.abs().max()))
     assert torch.backends.mkldnn.enabled  # the backend switch does not leak out
 
 

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-import functools
 from contextlib import contextmanager
 
 import torch
 from torch import nn
+
+from rllib_moore.modules.distinct import distinct_rows
 
 
 class ConvExperts(nn.Module):
@@ -17,6 +18,8 @@ class ConvExperts(nn.Module):
     use groups=k, so expert e only sees its own channels. Same init as k separate CNNs.
     The last layer is linear: MOORE applies tanh after mixing the experts.
     """
+
+    inputs_repeat = True  # symbolic grid views do: MooreNetwork computes each distinct row once
 
     def __init__(self, num_experts: int, obs_shape: tuple[int, int, int]):
         super().__init__()
@@ -85,33 +88,6 @@ def distinct_windows(obs: torch.Tensor, max_fraction: float = DISTINCT_WINDOWS_M
     return rows.view(-1, c, WINDOW, WINDOW), index
 
 
-def distinct_rows(rows: torch.Tensor, max_fraction: float = 1.0, multipliers: torch.Tensor | None = None):
-    """rows [N, D] float32 -> (distinct rows [U, D], index [N] with distinct[index] == rows), or None.
-
-    Rows are grouped by a 64-bit hash of their bits, then checked equal to their group's
-    representative, so the result is exact: a hash collision (or a NaN) returns None, as does
-    U > max_fraction N. `multipliers` ([D] int64) replaces the hash's constants (for tests).
-    """
-    bits = rows.contiguous().view(torch.int32).to(torch.int64)  # [N, D]
-    bits = bits ^ (bits >> 16)  # the float's high bits (sign, exponent) into the low ones
-    keys = (bits * (_hash_multipliers(rows.shape[1]) if multipliers is None else multipliers)).sum(1)  # [N], wraps mod 2^64
-    keys, index = torch.unique(keys, return_inverse=True)
-    if len(keys) > max_fraction * len(rows):
-        return None
-    first = torch.empty(len(keys), dtype=torch.int64).scatter_(0, index, torch.arange(len(rows)))  # a row of each key
-    distinct = rows.index_select(0, first)
-    if not torch.equal(distinct.index_select(0, index), rows):
-        return None
-    return distinct, index
-
-
-@functools.lru_cache(maxsize=None)
-def _hash_multipliers(dim: int) -> torch.Tensor:
-    """dim odd 63-bit constants, the same in every process (a private generator: the global RNG is untouched)."""
-    generator = torch.Generator().manual_seed(dim)
-    return torch.randint(1, 2**62, (dim,), generator=generator, dtype=torch.int64) * 2 + 1
-
-
 # oneDNN's CPU convolution has a fixed cost of ~0.2 ms a call: for the env runners' few rows
 # (one per task) PyTorch's own kernel is 1.5-2x faster. From 16 rows on, PyTorch's kernel takes
 # another path and is 2-3x slower than oneDNN (benchmarks/conv_backends.py, k = 2 and 4).
@@ -139,6 +115,8 @@ class MLPExperts(nn.Module):
     out [k, B, d] (contiguous per expert: no copies between layers; the first layer reads
     the shared input broadcast over the experts). Init: PyTorch's Linear default per expert.
     """
+
+    inputs_repeat = False  # continuous states (and actions) do not
 
     def __init__(self, num_experts: int, in_dim: int, hidden: tuple[int, ...] = (400, 400, 400)):
         super().__init__()

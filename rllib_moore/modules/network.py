@@ -11,6 +11,7 @@ from dataclasses import dataclass, fields
 import torch
 from torch import nn
 
+from rllib_moore.modules.distinct import distinct_inputs
 from rllib_moore.modules.gram_schmidt import gram_schmidt
 from rllib_moore.modules.heads import MultiHead, SingleHead, is_grouped
 from rllib_moore.modules.mixing import mix_experts
@@ -18,6 +19,12 @@ from rllib_moore.modules.mixing import mix_experts
 METHODS = ("moore", "moe", "mtppo", "mtsac")
 SINGLE_EXPERT_METHODS = ("mtppo", "mtsac")  # one expert, no task encoder
 HEAD_KINDS = ("multi", "single")
+
+# From this many CPU rows on, a network whose experts' inputs repeat (ConvExperts on MiniGrid's
+# views) runs once per distinct (observation, task) row, if at most 3/4 of them are distinct
+# (modules/distinct.py): a learner minibatch of MT3 holds ~1/3 distinct rows early in training.
+DISTINCT_ROWS_MIN_ROWS = 64
+DISTINCT_ROWS_MAX_FRACTION = 0.75
 
 
 @dataclass(frozen=True)
@@ -131,6 +138,16 @@ class MooreNetwork(nn.Module):
 
     def forward(self, x: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
         """[B, ...], [B] -> [B, out_dim]."""
+        repeats = getattr(self.experts, "inputs_repeat", False)
+        if repeats and x.device.type == "cpu" and len(x) >= DISTINCT_ROWS_MIN_ROWS:
+            found = distinct_inputs(x, task_id, DISTINCT_ROWS_MAX_FRACTION)
+            if found is not None:  # each distinct (observation, task) row once: [U, out], gathered to [B, out]
+                x_distinct, task_distinct, index = found
+                return self._forward(x_distinct, task_distinct).index_select(0, index)
+        return self._forward(x, task_id)
+
+    def _forward(self, x: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
+        """forward, every row computed."""
         if isinstance(self.head, MultiHead) and self.head.groups_by_task(x) and not is_grouped(task_id):
             # Rows sorted by task at the input, so each head reads a contiguous slice: the sort's
             # backward then runs on the [B, out] outputs, not on the [B, d] representations.
