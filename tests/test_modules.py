@@ -358,6 +358,14 @@ def test_distinct_rows_is_exact_or_none():
     assert distinct_windows(torch.zeros(4, 3, 7, 7, dtype=torch.float64)) is None  # float32 only
 
 
+def test_distinct_inputs_off(minigrid_space):
+    """model_config.distinct_inputs: false reaches the actor and the critic, their networks and CNNs."""
+    for flag in (True, False):
+        module = build(minigrid_space, distinct_inputs=flag)
+        for net in (module.actor, module.critic):
+            assert net.cfg.distinct_inputs is flag and net.experts.distinct_windows is flag
+
+
 @pytest.mark.parametrize("method", METHODS)
 def test_network_on_distinct_rows_equals_every_row(minigrid_batch, method):
     """Repeated (view, task) rows are computed once: the values and gradients of computing every row."""
@@ -478,7 +486,7 @@ def test_bad_task_encoder_init(minigrid_space):
         build(minigrid_space, task_encoder_init="orthogonal")
 
 
-@pytest.mark.parametrize("flag", ["compiled_mixing", "numpy_inference"])
+@pytest.mark.parametrize("flag", ["compiled_mixing", "numpy_inference", "distinct_inputs"])
 def test_bad_flag(minigrid_space, flag):
     with pytest.raises(ValueError, match=f"{flag}='yes' is invalid; use true or false"):
         build(minigrid_space, **{flag: "yes"})

@@ -21,10 +21,11 @@ class ConvExperts(nn.Module):
 
     inputs_repeat = True  # symbolic grid views do: MooreNetwork computes each distinct row once
 
-    def __init__(self, num_experts: int, obs_shape: tuple[int, int, int]):
+    def __init__(self, num_experts: int, obs_shape: tuple[int, int, int], distinct_windows: bool = True):
         super().__init__()
         k, (c, h, w) = num_experts, obs_shape
         self.num_experts = k
+        self.distinct_windows = distinct_windows  # large CPU batches: the CNN once per distinct 4x4 window
         self.net = nn.Sequential(
             nn.Conv2d(c, 16 * k, 2),
             nn.ReLU(),
@@ -40,7 +41,7 @@ class ConvExperts(nn.Module):
             if obs.shape[0] <= NATIVE_CONV_MAX_ROWS:
                 with _native_convolution():
                     return self._flatten(self.net(obs))
-            if obs.shape[0] >= DISTINCT_WINDOWS_MIN_ROWS:
+            if self.distinct_windows and obs.shape[0] >= DISTINCT_WINDOWS_MIN_ROWS:
                 found = distinct_windows(obs)
                 if found is not None:
                     return self._forward_on_windows(obs.shape, *found)

@@ -41,6 +41,7 @@ class NetworkConfig:
     transfer_from: str | None = None  # a checkpoint whose experts are loaded and frozen (rllib_moore/transfer.py)
     compiled_mixing: bool = True  # fuse Gram-Schmidt + mix + tanh with torch.compile for large CPU batches (modules/mixing.py)
     numpy_inference: bool = True  # env runners' and evaluation's forward of conv experts in numpy (modules/numpy_network.py)
+    distinct_inputs: bool = True  # repeated views and 4x4 windows computed once on large CPU batches (modules/distinct.py)
 
     @classmethod
     def from_model_config(cls, model_config: dict) -> "NetworkConfig":
@@ -57,7 +58,7 @@ class NetworkConfig:
             raise ValueError(f"num_experts={cfg.num_experts!r} is invalid; set num_experts to an integer >= 1")
         if not isinstance(cfg.first_expert, int) or not 0 <= cfg.first_expert < cfg.k:
             raise ValueError(f"first_expert={cfg.first_expert!r} is invalid; use an expert index 0..{cfg.k - 1}")
-        for flag in ("compiled_mixing", "numpy_inference"):
+        for flag in ("compiled_mixing", "numpy_inference", "distinct_inputs"):
             if not isinstance(getattr(cfg, flag), bool):
                 raise ValueError(f"{flag}={getattr(cfg, flag)!r} is invalid; use true or false")
         if cfg.task_encoder_init not in ("default", "xavier"):
@@ -138,7 +139,7 @@ class MooreNetwork(nn.Module):
 
     def forward(self, x: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
         """[B, ...], [B] -> [B, out_dim]."""
-        repeats = getattr(self.experts, "inputs_repeat", False)
+        repeats = self.cfg.distinct_inputs and getattr(self.experts, "inputs_repeat", False)
         if repeats and x.device.type == "cpu" and len(x) >= DISTINCT_ROWS_MIN_ROWS:
             found = distinct_inputs(x, task_id, DISTINCT_ROWS_MAX_FRACTION)
             if found is not None:  # each distinct (observation, task) row once: [U, out], gathered to [B, out]

@@ -19,10 +19,10 @@ from rllib_moore.modules.numpy_network import NumpyNetwork, numpy_forward
 from rllib_moore.transfer import load_frozen_experts
 
 
-def build_experts(obs_space: gym.spaces.Box, k: int) -> torch.nn.Module:
+def build_experts(obs_space: gym.spaces.Box, k: int, distinct_inputs: bool = True) -> torch.nn.Module:
     """The paper's CNN for image observations [C, H, W], its MLP for vectors."""
     if len(obs_space.shape) == 3:
-        return ConvExperts(k, obs_space.shape)
+        return ConvExperts(k, obs_space.shape, distinct_windows=distinct_inputs)
     if len(obs_space.shape) == 1:
         return MLPExperts(k, obs_space.shape[0])
     raise ValueError(f"observation shape {obs_space.shape} is not supported; use [C, H, W] images or flat vectors")
@@ -46,9 +46,11 @@ class MoorePPOTorchRLModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
         cfg = NetworkConfig.from_model_config(self.model_config)
         check_num_experts(cfg, build_experts(obs_space, 1).out_dim)
         self.num_tasks = num_tasks
-        self.actor = MooreNetwork(build_experts(obs_space, cfg.k), num_tasks, self.action_space.n, cfg)
+        self.actor = MooreNetwork(
+            build_experts(obs_space, cfg.k, cfg.distinct_inputs), num_tasks, self.action_space.n, cfg
+        )
         if not self.inference_only:
-            self.critic = MooreNetwork(build_experts(obs_space, cfg.k), num_tasks, 1, cfg)
+            self.critic = MooreNetwork(build_experts(obs_space, cfg.k, cfg.distinct_inputs), num_tasks, 1, cfg)
             if cfg.transfer_from:  # env runners get the frozen experts with the weights they sync
                 load_frozen_experts(self, cfg.transfer_from)
 
