@@ -65,7 +65,7 @@ class ConvExperts(nn.Module):
 # 12288 windows) holds ~630 distinct ones, a train batch of 6000 views ~700. Running the CNN
 # once per distinct window (a [U, C, 4, 4] batch) and gathering gives the same outputs; the
 # backward of the gather adds the gradients of equal windows. Forward + backward at 768 rows:
-# 46 -> 18 ms (benchmarks/distinct_windows.py). Below ~200 rows, or when more than a fifth of the
+# 50 -> 21 ms (benchmarks/distinct_windows.py). Below ~200 rows, or when more than a fifth of the
 # windows are distinct (images that do not repeat), the dense convolution is faster.
 WINDOW = 4
 DISTINCT_WINDOWS_MIN_ROWS = 192
