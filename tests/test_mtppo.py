@@ -159,6 +159,29 @@ def test_same_seed_same_first_iteration():
     assert c["policy_loss"] != a["policy_loss"]
 
 
+def test_distinct_inputs_train_like_every_row():
+    """Minibatches of 768 rows take the distinct-rows and distinct-windows paths: one iteration on
+    the same samples ends at the weights of computing every row, to float rounding."""
+    weights = {}
+    for flag in (True, False):
+        algo = (
+            small_config()
+            .rl_module(model_config={"method": "moore", "num_experts": 2, "distinct_inputs": flag})
+            .multitask(steps_per_task=512, minibatch_size_per_task=256)
+            .evaluation(evaluation_interval=None)
+            .build_algo()
+        )
+        try:
+            start = _params(algo, "actor") + _params(algo, "critic")
+            algo.train()
+            weights[flag] = _params(algo, "actor") + _params(algo, "critic")
+        finally:
+            algo.stop()
+    moved = max(float((after - before).abs().max()) for before, after in zip(start, weights[False]))
+    worst = max(float((a - b).abs().max()) for a, b in zip(weights[True], weights[False]))
+    assert worst < 1e-2 * moved, (worst, moved)
+
+
 def test_unbalanced_sub_env_count_is_an_error():
     cfg = small_config().env_runners(num_envs_per_env_runner=4)
     with pytest.raises(ValueError, match="multiple of 3"):
