@@ -298,6 +298,7 @@ def test_conv_experts_agree_across_convolution_backends():
     torch.testing.assert_close(experts(few), many[:NATIVE_CONV_MAX_ROWS], rtol=1e-5, atol=1e-5)
     for few_grad, p in zip(few_grads, experts.parameters()):
         torch.testing.assert_close(few_grad, p.grad, rtol=1e-4, atol=1e-4)
+    assert torch.backends.mkldnn.enabled  # the backend switch does not leak out
 
 
 @pytest.fixture(scope="module")
@@ -388,7 +389,6 @@ def test_network_on_distinct_rows_equals_every_row(minigrid_batch, method):
     torch.testing.assert_close(outputs["distinct"], outputs["every"], rtol=1e-5, atol=1e-6)
     for distinct_grad, every_grad in zip(grads["distinct"], grads["every"]):
         torch.testing.assert_close(distinct_grad, every_grad, rtol=1e-4, atol=1e-5 * float(every_grad.abs().max()))
-    assert torch.backends.mkldnn.enabled  # the backend switch does not leak out
 
 
 def test_network_sorts_rows_by_task_without_changing_values_or_gradients():

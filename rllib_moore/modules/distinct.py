@@ -17,9 +17,12 @@ def distinct_rows(rows: torch.Tensor, max_fraction: float = 1.0, multipliers: to
     """rows [N, D] float32 -> (distinct rows [U, D], index [N] with distinct[index] == rows), or None.
 
     Rows are grouped by a 64-bit hash of their bits, then checked equal to their group's
-    representative, so the result is exact: a hash collision (or a NaN) returns None, as does
-    U > max_fraction N. `multipliers` ([D] int64) replaces the hash's constants (for tests).
+    representative, so the result is exact: a hash collision (or a NaN) returns None, as do
+    U > max_fraction N and rows that are not float32. `multipliers` ([D] int64) replaces the
+    hash's constants (for tests).
     """
+    if rows.dtype != torch.float32:
+        return None
     bits = rows.contiguous().view(torch.int32).to(torch.int64)  # [N, D]
     bits = bits ^ (bits >> 16)  # the float's high bits (sign, exponent) into the low ones
     keys = (bits * (_hash_multipliers(rows.shape[1]) if multipliers is None else multipliers)).sum(1)  # [N], wraps mod 2^64
@@ -42,8 +45,6 @@ def _hash_multipliers(dim: int) -> torch.Tensor:
 
 def distinct_inputs(x: torch.Tensor, task_id: torch.Tensor, max_fraction: float):
     """x [B, ...] float32, task_id [B] -> (distinct x [U, ...], their task ids [U], index [B]), or None."""
-    if x.dtype != torch.float32:
-        return None
     rows = torch.cat([x.reshape(len(x), -1), task_id.to(x.dtype).unsqueeze(1)], dim=1)  # [B, D + 1]
     found = distinct_rows(rows, max_fraction)
     if found is None:

@@ -77,8 +77,6 @@ def distinct_windows(obs: torch.Tensor, max_fraction: float = DISTINCT_WINDOWS_M
 
     None where more than max_fraction of the B P windows are distinct, or obs is not float32.
     """
-    if obs.dtype != torch.float32:
-        return None
     c = obs.shape[1]
     windows = obs.unfold(2, WINDOW, 1).unfold(3, WINDOW, 1)  # [B, C, H-3, W-3, 4, 4]
     windows = windows.permute(0, 2, 3, 1, 4, 5).reshape(-1, c * WINDOW * WINDOW)  # [B P, C 16]
