@@ -28,7 +28,6 @@ def rss_mb() -> float:
 
 def measure(benchmark: str, envs_per_task: int | None, episodes: int) -> dict:
     """In this process: build the evaluator, one evaluation round; memory and time."""
-    import gymnasium as gym
     import numpy as np
     import torch
     from ray.rllib.core.rl_module.rl_module import RLModuleSpec
