@@ -93,10 +93,40 @@ def _rows(batch: dict, rows: torch.Tensor) -> dict:
     return {k: _rows(v, rows) if isinstance(v, dict) else v[rows] for k, v in batch.items()}
 
 
-def _loss(learner, batch: dict) -> torch.Tensor:
-    learner._critic_rows_left = {MID: 10**9}  # the critic trains
+def _losses(learner, batch: dict) -> dict:
+    """The learner's losses of one minibatch."""
     fwd_out = learner.module[MID].forward_train(batch)
     return learner.compute_losses(fwd_out={MID: fwd_out}, batch={MID: batch})
+
+
+def _loss(learner, batch: dict) -> dict:
+    """The losses of `batch` as a one-minibatch critic epoch (the critic trains on it and steps)."""
+    rows = len(batch[Columns.REWARDS])
+    learner._critic_rows_left, learner._critic_epoch_rows = {MID: rows}, {MID: rows}
+    return _losses(learner, batch)
+
+
+def test_full_batch_critic_steps_once_on_the_gradient_of_the_whole_epoch():
+    """critic_full_batch: the first minibatch's critic gradient is held back; the last one hands
+    the optimiser the gradient of the whole batch (weighted by rows: the minibatches differ in size)."""
+    algo = small_config().build_algo()
+    try:
+        learner = algo.learner_group._learner
+        module = learner.module[MID]
+        batch = _fixed_minibatch(module)  # 60 rows
+        critic = list(module.critic.parameters())
+        full = learner.compute_gradients(_loss(learner, batch))
+        expected = [full[p].clone() for p in critic]
+
+        learner._critic_rows_left, learner._critic_epoch_rows = {MID: 60}, {MID: 60}
+        first = learner.compute_gradients(_losses(learner, _rows(batch, torch.arange(24))))
+        assert not any(p in first for p in critic) and all(p.grad is None for p in critic)
+        assert all(p in first for p in module.actor.parameters())  # the actor steps every minibatch
+        last = learner.compute_gradients(_losses(learner, _rows(batch, torch.arange(24, 60))))
+        for p, e in zip(critic, expected):
+            torch.testing.assert_close(last[p], e, rtol=1e-4, atol=1e-7)
+    finally:
+        algo.stop()
 
 
 @pytest.mark.parametrize("tasks", [(0, 1, 2), (0, 2)])  # all tasks; a minibatch without task 1's rows

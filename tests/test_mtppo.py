@@ -112,8 +112,30 @@ def test_one_iteration_updates_actor_and_critic():
         assert result["learners"]["__all_modules__"]["num_nonfinite_updates"] == 0
         assert any(not torch.equal(a, b) for a, b in zip(actor, _params(algo, "actor")))
         assert any(not torch.equal(a, b) for a, b in zip(critic, _params(algo, "critic")))
+        assert _adam_steps(algo, "critic") == 1  # one full-batch step; the actor one per minibatch
+        assert _adam_steps(algo, "actor") >= 2 * 2
         ev = result["evaluation"]["env_runners"]
         assert ev["num_episodes"] == 3 and set(ev["per_task"]) == {"LavaGapS7", "RedBlueDoors-6x6", "MemoryS11"}
+    finally:
+        algo.stop()
+
+
+def _adam_steps(algo, net: str) -> int:
+    """How many steps the network's Adam has taken."""
+    state = algo.learner_group._learner.get_optimizer("default_policy", net).state.values()
+    return max(int(s["step"]) for s in state)
+
+
+@pytest.mark.parametrize("full_batch", [True, False])
+def test_critic_steps_once_per_epoch_with_full_batch_else_once_per_minibatch(full_batch):
+    """critic_num_epochs = num_epochs = 2: without full batch the critic steps with every actor minibatch."""
+    algo = small_config().multitask(critic_full_batch=full_batch, critic_num_epochs=2).build_algo()
+    try:
+        algo.train()
+        if full_batch:
+            assert _adam_steps(algo, "critic") == 2
+        else:
+            assert _adam_steps(algo, "critic") == _adam_steps(algo, "actor") > 2
     finally:
         algo.stop()
 

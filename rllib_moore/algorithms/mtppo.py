@@ -3,7 +3,9 @@
 What differs from RLlib's PPO, and why (REFERENCE.md, the authors' settings):
 - advantages are normalised per task, not over the whole batch;
 - actor and critic are separate networks with their own Adam; the actor is trained for
-  `num_epochs` (8) epochs, the critic for `critic_num_epochs` (1), on the same minibatches;
+  `num_epochs` (8) epochs, the critic for `critic_num_epochs` (1); with `critic_full_batch`
+  (default, the authors': MushroomRL's batch_size=0) the critic takes one Adam step per epoch, on
+  the gradient of the whole batch, accumulated over the actor's minibatches;
 - plain MSE critic loss (no value clipping), no KL penalty;
 - every iteration samples `steps_per_task` vector steps, one env step per task each, and
   minibatches hold `minibatch_size_per_task` x n_tasks samples;
@@ -67,6 +69,7 @@ class MTPPOConfig(MultiTaskConfigMixin, PPOConfig):
         self.minibatch_size_per_task = 256
         self.critic_lr = 1e-3
         self.critic_num_epochs = 1
+        self.critic_full_batch = True  # one critic step per epoch on the whole batch's gradient
         self.eval_episodes_per_task = 16
         self.pcgrad = False  # PCGrad: per-task gradients, conflicting ones projected (Yu et al. 2020)
         self.cosine_loss_coeff = 0.0  # weight of the mean |cosine| between expert outputs (0: off)
@@ -85,6 +88,7 @@ class MTPPOConfig(MultiTaskConfigMixin, PPOConfig):
         minibatch_size_per_task: int | None = None,
         critic_lr: float | None = None,
         critic_num_epochs: int | None = None,
+        critic_full_batch: bool | None = None,
         eval_episodes_per_task: int | None = None,
         pcgrad: bool | None = None,
         cosine_loss_coeff: float | None = None,
@@ -225,6 +229,12 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
         self._task_present: dict[str, torch.Tensor] = {}  # [T] bool: the tasks with rows in the minibatch
         self._pcgrad_generator = torch.Generator().manual_seed(self.config.seed or 0)
         self._trained_optimizers: dict[str, list[str]] = {}  # module id -> the optimisers this minibatch trains
+        # critic_full_batch: per module, this minibatch's row weight and whether it ends a critic
+        # epoch; the weighted sum of the epoch's critic gradients so far, and of their weights.
+        self._critic_epoch_rows: dict[str, int] = {}
+        self._critic_minibatch: dict[str, tuple[torch.Tensor, bool]] = {}
+        self._critic_grad_sum: dict[str, dict[Any, torch.Tensor]] = {}
+        self._critic_weight_sum: dict[str, torch.Tensor] = {}
         broadcast_from_first_learner([p for m in self.module.values() for p in m.parameters()])  # replicas start equal
 
     @override(PPOTorchLearner)
@@ -258,12 +268,14 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
 
     def _make_batch_if_necessary(self, training_data):
         batch = super()._make_batch_if_necessary(training_data)
-        # Rows the critic still trains on in this update: critic_num_epochs passes (of the largest
+        # Rows the critic still trains on in this update: critic_num_epochs epochs (of the largest
         # shard, so that all learners train the critic on the same minibatches).
-        self._critic_rows_left = {
-            mid: self.config.critic_num_epochs * int(max_over_learners(torch.tensor(len(b), device=self._device)))
+        self._critic_epoch_rows = {
+            mid: int(max_over_learners(torch.tensor(len(b), device=self._device)))
             for mid, b in batch.policy_batches.items()
         }
+        self._critic_rows_left = {mid: self.config.critic_num_epochs * n for mid, n in self._critic_epoch_rows.items()}
+        self._critic_grad_sum, self._critic_weight_sum = {}, {}
         return batch
 
     @override(PPOTorchLearner)
@@ -297,7 +309,10 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
         vf_rows = None
         rows_left = self._critic_rows_left.get(module_id, 0)
         if rows_left > 0:
+            epoch_rows = self._critic_epoch_rows.get(module_id, rows_left)
+            rows_after_this_epoch = epoch_rows * ((rows_left - 1) // epoch_rows)
             self._critic_rows_left[module_id] = rows_left - len(adv)
+            self._critic_minibatch[module_id] = (rows_per_learner, rows_left - len(adv) <= rows_after_this_epoch)
             vf_rows = (module.compute_values(batch) - batch[Postprocessing.VALUE_TARGETS]) ** 2
             nets.append(module.critic)
             self._trained_optimizers[module_id].append("critic")
@@ -352,7 +367,31 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
             grads = self._average_over_learners(super().compute_gradients(loss_per_module, **kwargs))
         # Parameters without gradient this step (the critic after its epochs) are left out.
         grads = {pid: g for pid, g in grads.items() if g is not None}
+        if self.config.critic_full_batch:
+            grads = self._critic_step_once_per_epoch(grads)
+        self._critic_minibatch = {}
         return self._guard_gradients(loss_per_module, grads)
+
+    def _critic_step_once_per_epoch(self, grads: dict) -> dict:
+        """Holds back each minibatch's critic gradient, weighted by its rows, and hands the
+        optimiser their weighted mean, the gradient of the whole epoch's rows, at the epoch's last
+        minibatch: one critic step per epoch, as a full-batch fit (the authors' MushroomRL critic)."""
+        for module_id, (weight, ends_epoch) in self._critic_minibatch.items():
+            refs = [
+                ref for name, optim in self.get_optimizers_for_module(module_id) if name == "critic"
+                for ref in self._optimizer_parameters[optim]
+            ]
+            grad_sum = self._critic_grad_sum.setdefault(module_id, {})
+            for ref in refs:
+                grad = grads.pop(ref, None)
+                self._params[ref].grad = None  # the critic's optimiser skips this minibatch
+                if grad is not None:
+                    grad_sum[ref] = grad_sum[ref] + weight * grad if ref in grad_sum else weight * grad
+            self._critic_weight_sum[module_id] = self._critic_weight_sum.get(module_id, 0.0) + weight
+            if ends_epoch:
+                total = self._critic_weight_sum.pop(module_id)
+                grads.update({ref: g / total for ref, g in self._critic_grad_sum.pop(module_id).items()})
+        return grads
 
     def _average_over_learners(self, grads: dict) -> dict:
         """With several learners, the gradients of the networks this minibatch trains, averaged
