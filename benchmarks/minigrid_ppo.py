@@ -89,6 +89,10 @@ def main() -> None:
             "eval_env_steps": int(ev["num_env_steps_sampled"]),
             "eval_return_mean": ev["episode_return_mean"],
             "eval_return_per_task": {k: v["episode_return_mean"] for k, v in ev["per_task"].items()},
+            "train_return_per_task": {
+                k: v["episode_return_mean"] for k, v in result["env_runners"].get("per_task", {}).items()
+            },
+            "entropy_per_task": result["learners"]["default_policy"].get("entropy_per_task", {}),
             "timers_s": {k: v for k, v in result["timers"].items() if isinstance(v, float)},
         })
         record["summary"] = summarise(record["iterations"], eval_steps)

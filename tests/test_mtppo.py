@@ -109,6 +109,9 @@ def test_one_iteration_updates_actor_and_critic():
         learner = result["learners"]["default_policy"]
         for key in ("policy_loss", "vf_loss", "entropy"):
             assert np.isfinite(learner[key])
+        per_task = learner["entropy_per_task"]
+        assert set(per_task) == {"LavaGapS7", "RedBlueDoors-6x6", "MemoryS11"}
+        assert all(1.5 < v <= np.log(7) + 1e-5 for v in per_task.values())  # near uniform at the start
         assert result["learners"]["__all_modules__"]["num_nonfinite_updates"] == 0
         assert any(not torch.equal(a, b) for a, b in zip(actor, _params(algo, "actor")))
         assert any(not torch.equal(a, b) for a, b in zip(critic, _params(algo, "critic")))

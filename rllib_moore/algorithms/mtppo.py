@@ -39,7 +39,7 @@ from rllib_moore.algorithms.distributed import (
 )
 from rllib_moore.algorithms.guards import NonFiniteUpdateGuard
 from rllib_moore.algorithms.pcgrad import pcgrad_mean
-from rllib_moore.envs.multitask import OBS, TASK_ID
+from rllib_moore.envs.multitask import OBS, TASK_ID, task_set_of
 from rllib_moore.modules.network import MooreNetwork
 from rllib_moore.modules.ppo_module import MoorePPOTorchRLModule
 
@@ -229,6 +229,7 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
         self._task_present: dict[str, torch.Tensor] = {}  # [T] bool: the tasks with rows in the minibatch
         self._pcgrad_generator = torch.Generator().manual_seed(self.config.seed or 0)
         self._trained_optimizers: dict[str, list[str]] = {}  # module id -> the optimisers this minibatch trains
+        self._task_names = task_set_of(self.config).task_names  # for the per-task metrics
         # critic_full_batch: per module, this minibatch's row weight and whether it ends a critic
         # epoch; the weighted sum of the epoch's critic gradients so far, and of their weights.
         self._critic_epoch_rows: dict[str, int] = {}
@@ -342,12 +343,17 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
             key=module_id,
             window=1,
         )
+        task = batch[Columns.OBS][TASK_ID].long()
+        task_rows = rows_per_task(task, mask.float(), module.num_tasks).clamp_min(1)  # [T]
+        task_entropy = rows_per_task(task, torch.where(mask, entropy_rows.detach(), 0.0), module.num_tasks) / task_rows
+        self.metrics.log_dict(
+            dict(zip(self._task_names, task_entropy)), key=(module_id, "entropy_per_task"), window=1
+        )
         if not config.pcgrad:
             return reduced_loss(loss_mean)
         # PCGrad: the same loss restricted to each task's rows; compute_gradients combines them.
         # Every task of the set gets a loss (0, with zero gradient, where a minibatch has none of
         # its rows), so the split needs no host sync; _task_present says which tasks count.
-        task = batch[Columns.OBS][TASK_ID].long()
         count = sum_over_learners(rows_per_task(task, mask.float(), module.num_tasks))  # [T], all learners' rows
         learners = num_learner_processes()
 
