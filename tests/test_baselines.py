@@ -106,25 +106,32 @@ def _loss(learner, batch: dict) -> dict:
     return _losses(learner, batch)
 
 
-def test_full_batch_critic_steps_once_on_the_gradient_of_the_whole_epoch():
+@pytest.mark.parametrize("pcgrad", [False, True])
+def test_full_batch_critic_steps_once_on_the_gradient_of_the_whole_epoch(pcgrad):
     """critic_full_batch: the first minibatch's critic gradient is held back; the last one hands
-    the optimiser the gradient of the whole batch (weighted by rows: the minibatches differ in size)."""
-    algo = small_config().build_algo()
+    the optimiser the gradient of the whole batch (with PCGrad: the projection of the whole batch's
+    task gradients). The minibatches hold different shares of each task's rows. Two tasks, so that
+    PCGrad's random projection order does not matter."""
+    algo = small_config(pcgrad=pcgrad).build_algo()
     try:
         learner = algo.learner_group._learner
         module = learner.module[MID]
-        batch = _fixed_minibatch(module)  # 60 rows
+        batch = _fixed_minibatch(module)
+        batch = _rows(batch, batch[Columns.OBS][TASK_ID] != 1)  # 20 rows of task 0, 20 of task 2
         critic = list(module.critic.parameters())
         full = learner.compute_gradients(_loss(learner, batch))
         expected = [full[p].clone() for p in critic]
 
-        learner._critic_rows_left, learner._critic_epoch_rows = {MID: 60}, {MID: 60}
-        first = learner.compute_gradients(_losses(learner, _rows(batch, torch.arange(24))))
-        assert not any(p in first for p in critic) and all(p.grad is None for p in critic)
-        assert all(p in first for p in module.actor.parameters())  # the actor steps every minibatch
-        last = learner.compute_gradients(_losses(learner, _rows(batch, torch.arange(24, 60))))
+        task = batch[Columns.OBS][TASK_ID]
+        position = torch.arange(len(task))
+        first = torch.isin(position, torch.cat([position[task == 0][:12], position[task == 2][:4]]))
+        learner._critic_rows_left, learner._critic_epoch_rows = {MID: len(task)}, {MID: len(task)}
+        got = learner.compute_gradients(_losses(learner, _rows(batch, first)))
+        assert not any(p in got for p in critic) and all(p.grad is None for p in critic)
+        assert all(p in got for p in module.actor.experts.parameters())  # the actor steps every minibatch
+        got = learner.compute_gradients(_losses(learner, _rows(batch, ~first)))
         for p, e in zip(critic, expected):
-            torch.testing.assert_close(last[p], e, rtol=1e-4, atol=1e-7)
+            torch.testing.assert_close(got[p], e, rtol=1e-4, atol=1e-7)
     finally:
         algo.stop()
 

@@ -227,6 +227,7 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
         # PCGrad: each module's per-task losses of the current minibatch, and the projection order's RNG.
         self._task_losses: dict[str, list[torch.Tensor]] = {}
         self._task_present: dict[str, torch.Tensor] = {}  # [T] bool: the tasks with rows in the minibatch
+        self._task_rows: dict[str, torch.Tensor] = {}  # [T]: the minibatch's rows of each task, all learners'
         self._pcgrad_generator = torch.Generator().manual_seed(self.config.seed or 0)
         self._trained_optimizers: dict[str, list[str]] = {}  # module id -> the optimisers this minibatch trains
         self._task_names = task_set_of(self.config).task_names  # for the per-task metrics
@@ -234,7 +235,7 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
         # epoch; the weighted sum of the epoch's critic gradients so far, and of their weights.
         self._critic_epoch_rows: dict[str, int] = {}
         self._critic_minibatch: dict[str, tuple[torch.Tensor, bool]] = {}
-        self._critic_grad_sum: dict[str, dict[Any, torch.Tensor]] = {}
+        self._critic_grad_sum: dict[str, dict[Any, list]] = {}
         self._critic_weight_sum: dict[str, torch.Tensor] = {}
         broadcast_from_first_learner([p for m in self.module.values() for p in m.parameters()])  # replicas start equal
 
@@ -362,6 +363,7 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
             return lambda x: torch.where(rows, x, 0.0).sum() / (count[t].clamp_min(1) / learners)
 
         self._task_losses[module_id] = [reduced_loss(task_mean(t)) for t in range(module.num_tasks)]
+        self._task_rows[module_id] = count
         present = self._task_present[module_id] = count > 0
         return (torch.stack(self._task_losses[module_id]) * present).sum() / present.sum()
 
@@ -373,31 +375,49 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
             grads = self._average_over_learners(super().compute_gradients(loss_per_module, **kwargs))
         # Parameters without gradient this step (the critic after its epochs) are left out.
         grads = {pid: g for pid, g in grads.items() if g is not None}
-        if self.config.critic_full_batch:
+        if self.config.critic_full_batch and not self.config.pcgrad:
             grads = self._critic_step_once_per_epoch(grads)
         self._critic_minibatch = {}
         return self._guard_gradients(loss_per_module, grads)
 
     def _critic_step_once_per_epoch(self, grads: dict) -> dict:
-        """Holds back each minibatch's critic gradient, weighted by its rows, and hands the
-        optimiser their weighted mean, the gradient of the whole epoch's rows, at the epoch's last
-        minibatch: one critic step per epoch, as a full-batch fit (the authors' MushroomRL critic)."""
-        for module_id, (weight, ends_epoch) in self._critic_minibatch.items():
-            refs = [
-                ref for name, optim in self.get_optimizers_for_module(module_id) if name == "critic"
-                for ref in self._optimizer_parameters[optim]
-            ]
-            grad_sum = self._critic_grad_sum.setdefault(module_id, {})
+        """critic_full_batch without PCGrad: the critic's gradients leave `grads` until the
+        epoch's last minibatch, which hands the optimiser their row-weighted mean."""
+        for module_id, (rows, _) in self._critic_minibatch.items():
+            refs = [ref for name, optim in self.get_optimizers_for_module(module_id) if name == "critic"
+                    for ref in self._optimizer_parameters[optim]]
             for ref in refs:
-                grad = grads.pop(ref, None)
-                self._params[ref].grad = None  # the critic's optimiser skips this minibatch
-                if grad is not None:
-                    grad_sum[ref] = grad_sum[ref] + weight * grad if ref in grad_sum else weight * grad
-            self._critic_weight_sum[module_id] = self._critic_weight_sum.get(module_id, 0.0) + weight
-            if ends_epoch:
-                total = self._critic_weight_sum.pop(module_id)
-                grads.update({ref: g / total for ref, g in self._critic_grad_sum.pop(module_id).items()})
+                self._params[ref].grad = None  # the critic's optimiser skips the minibatch unless it ends the epoch
+            held = self._hold_critic_gradients(module_id, {ref: (grads.pop(ref, None),) for ref in refs}, rows[None])
+            if held is not None:
+                grads.update({ref: g[0] for ref, g in held[0].items()})
         return grads
+
+    def _hold_critic_gradients(
+        self, module_id: str, grads: dict[Any, tuple], weights: torch.Tensor
+    ) -> tuple[dict[Any, tuple], torch.Tensor] | None:
+        """Adds this minibatch's critic gradients, G per parameter (one, or one per task for PCGrad),
+        weighted by their rows `weights` [G], to the epoch's sums. At the epoch's last minibatch:
+        ({param ref: its G weighted-mean gradients}, the [G] summed weights); before it, None.
+
+        The weighted mean of the minibatches' mean gradients is the gradient of the mean over all
+        the epoch's rows: one critic step per epoch, as the authors' full-batch fit takes.
+        """
+        grad_sum = self._critic_grad_sum.setdefault(module_id, {})
+        for ref, of_group in grads.items():
+            sums = grad_sum.setdefault(ref, [None] * len(of_group))
+            for g, grad in enumerate(of_group):
+                if grad is not None:
+                    sums[g] = weights[g] * grad if sums[g] is None else sums[g] + weights[g] * grad
+        self._critic_weight_sum[module_id] = self._critic_weight_sum.get(module_id, 0.0) + weights
+        if not self._critic_minibatch[module_id][1]:
+            return None
+        total = self._critic_weight_sum.pop(module_id)  # [G]
+        means = {
+            ref: tuple(None if s is None else s / total[g].clamp_min(1e-12) for g, s in enumerate(sums))
+            for ref, sums in self._critic_grad_sum.pop(module_id).items()
+        }
+        return {ref: m for ref, m in means.items() if any(x is not None for x in m)}, total
 
     def _average_over_learners(self, grads: dict) -> dict:
         """With several learners, the gradients of the networks this minibatch trains, averaged
@@ -431,10 +451,17 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
             by_ref = dict(zip(refs, zip(*per_task)))  # param ref -> its T task gradients
             present = self._task_present[module_id]
             for name, optim in self.get_optimizers_for_module(module_id):
-                if name in self._trained_optimizers[module_id]:
-                    refs = self._optimizer_parameters[optim]
-                    grads.update(self._pcgrad_network({ref: by_ref[ref] for ref in refs}, present))
-        self._task_losses, self._task_present = {}, {}
+                if name not in self._trained_optimizers[module_id]:
+                    continue
+                task_grads = {ref: by_ref[ref] for ref in self._optimizer_parameters[optim]}
+                if name == "critic" and self.config.critic_full_batch:
+                    # The projection of the epoch's per-task gradients, as the authors' PCGrad critic.
+                    held = self._hold_critic_gradients(module_id, task_grads, self._task_rows[module_id])
+                    if held is not None:
+                        grads.update(self._pcgrad_network(held[0], held[1] > 0))
+                else:
+                    grads.update(self._pcgrad_network(task_grads, present))
+        self._task_losses, self._task_present, self._task_rows = {}, {}, {}
         return grads
 
     def _pcgrad_network(self, task_grads: dict[Any, tuple], present: torch.Tensor) -> dict[Any, torch.Tensor]:
