@@ -390,7 +390,7 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
                 self._params[ref].grad = None  # the critic's optimiser skips the minibatch unless it ends the epoch
             held = self._hold_critic_gradients(module_id, {ref: (grads.pop(ref, None),) for ref in refs}, rows[None])
             if held is not None:
-                grads.update({ref: g[0] for ref, g in held[0].items()})
+                grads.update({ref: g[0] for ref, g in held[0].items() if g[0] is not None})
         return grads
 
     def _hold_critic_gradients(
@@ -398,7 +398,8 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
     ) -> tuple[dict[Any, tuple], torch.Tensor] | None:
         """Adds this minibatch's critic gradients, G per parameter (one, or one per task for PCGrad),
         weighted by their rows `weights` [G], to the epoch's sums. At the epoch's last minibatch:
-        ({param ref: its G weighted-mean gradients}, the [G] summed weights); before it, None.
+        ({param ref: its G weighted-mean gradients, None where none reached it}, the [G] summed
+        weights); before it, None.
 
         The weighted mean of the minibatches' mean gradients is the gradient of the mean over all
         the epoch's rows: one critic step per epoch, as the authors' full-batch fit takes.
@@ -417,7 +418,7 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
             ref: tuple(None if s is None else s / total[g].clamp_min(1e-12) for g, s in enumerate(sums))
             for ref, sums in self._critic_grad_sum.pop(module_id).items()
         }
-        return {ref: m for ref, m in means.items() if any(x is not None for x in m)}, total
+        return means, total
 
     def _average_over_learners(self, grads: dict) -> dict:
         """With several learners, the gradients of the networks this minibatch trains, averaged
