@@ -100,6 +100,12 @@ def _params(algo, net: str) -> list[torch.Tensor]:
     return [p.detach().clone() for p in getattr(module, net).parameters()]
 
 
+def _adam_steps(algo, net: str) -> int:
+    """How many steps the network's Adam has taken."""
+    state = algo.learner_group._learner.get_optimizer("default_policy", net).state.values()
+    return max(int(s["step"]) for s in state)
+
+
 def test_one_iteration_updates_actor_and_critic():
     algo = small_config().build_algo()
     try:
@@ -121,12 +127,6 @@ def test_one_iteration_updates_actor_and_critic():
         assert ev["num_episodes"] == 3 and set(ev["per_task"]) == {"LavaGapS7", "RedBlueDoors-6x6", "MemoryS11"}
     finally:
         algo.stop()
-
-
-def _adam_steps(algo, net: str) -> int:
-    """How many steps the network's Adam has taken."""
-    state = algo.learner_group._learner.get_optimizer("default_policy", net).state.values()
-    return max(int(s["step"]) for s in state)
 
 
 @pytest.mark.parametrize("full_batch", [True, False])
