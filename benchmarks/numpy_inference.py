@@ -21,7 +21,8 @@ import torch
 from threadpoolctl import threadpool_limits
 
 from rllib_moore.modules.experts import ConvExperts
-from rllib_moore.modules.network import MooreNetwork, NetworkConfig
+from rllib_moore.modules.config import NetworkConfig
+from rllib_moore.modules.network import MooreNetwork
 from rllib_moore.modules.numpy_network import NumpyNetwork
 from timing import median_time, timed
 

@@ -114,7 +114,7 @@ def check_model_config(model_config: dict, task_set) -> None:
     import gymnasium as gym
     import numpy as np
 
-    from rllib_moore.modules.network import NetworkConfig, check_num_experts
+    from rllib_moore.modules.config import NetworkConfig, check_num_experts
     from rllib_moore.modules.ppo_module import build_experts
 
     cfg = NetworkConfig.from_model_config(model_config)
@@ -401,7 +401,7 @@ def list_things(args: argparse.Namespace) -> int:
     """Prints the task sets, methods, head kinds and algorithms."""
     from rllib_moore.algorithms import ALGORITHMS
     from rllib_moore.envs.multitask import TASK_SET_BUILDERS, get_task_set
-    from rllib_moore.modules.network import HEAD_KINDS, METHODS
+    from rllib_moore.modules.config import HEAD_KINDS, METHODS
 
     print("task sets (env):")
     for name in TASK_SET_BUILDERS:

@@ -13,7 +13,8 @@ from rllib_moore.algorithms import MTPPOConfig
 from rllib_moore.algorithms.mtppo import expert_cosine_similarity
 from rllib_moore.algorithms.pcgrad import pcgrad_mean, project_conflicting
 from rllib_moore.envs import OBS, TASK_ID
-from rllib_moore.modules.network import MooreNetwork, NetworkConfig
+from rllib_moore.modules.config import NetworkConfig
+from rllib_moore.modules.network import MooreNetwork
 from rllib_moore.modules.ppo_module import build_experts
 
 pytestmark = pytest.mark.usefixtures("ray_local")

@@ -52,7 +52,7 @@ class Trial:
 
 def method_label(config: dict) -> str:
     """'moore/multi', plus '+pcgrad' and '+cos' when the config turns them on."""
-    from rllib_moore.modules.network import NetworkConfig
+    from rllib_moore.modules.config import NetworkConfig
 
     model = config.get("model_config") or {}
     label = f"{model.get('method', NetworkConfig.method)}/{model.get('heads', NetworkConfig.heads)}"

@@ -14,7 +14,8 @@ from ray.rllib.utils.annotations import override
 
 from rllib_moore.envs.multitask import OBS, TASK_ID
 from rllib_moore.modules.experts import ConvExperts, MLPExperts
-from rllib_moore.modules.network import MooreNetwork, NetworkConfig, check_num_experts
+from rllib_moore.modules.config import NetworkConfig, check_num_experts
+from rllib_moore.modules.network import MooreNetwork
 from rllib_moore.modules.numpy_network import NumpyNetwork, numpy_forward
 from rllib_moore.transfer import load_frozen_experts
 

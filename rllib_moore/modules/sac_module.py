@@ -21,7 +21,8 @@ from torch.func import functional_call
 
 from rllib_moore.envs.multitask import OBS, TASK_ID
 from rllib_moore.modules.experts import MLPExperts
-from rllib_moore.modules.network import MooreNetwork, NetworkConfig
+from rllib_moore.modules.config import NetworkConfig
+from rllib_moore.modules.network import MooreNetwork
 from rllib_moore.modules.ppo_module import check_multitask_space
 
 LOG_STD_MIN, LOG_STD_MAX = -10.0, 2.0
