@@ -7,8 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from rllib_moore.errors import UsageError
-
-MODULE_PATH = ("learner_group", "learner", "rl_module", "default_policy")
+from rllib_moore.modules.transfer import MODULE_PATH
 
 
 @dataclass

@@ -4,11 +4,16 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
+import gymnasium as gym
+import numpy as np
 import pytest
 import torch
 
 from rllib_moore.algorithms import MTPPOConfig
+from rllib_moore.modules.ppo_module import MoorePPOTorchRLModule
+from rllib_moore.modules.transfer import MODULE_PATH, load_saved_module
 
 pytestmark = pytest.mark.usefixtures("ray_local")
 
@@ -46,9 +51,7 @@ def experts_of(module) -> dict[str, torch.Tensor]:
 
 
 def test_transfer_freezes_the_base_experts_and_trains_new_heads(base_checkpoint):
-    from rllib_moore.checkpoints import load_policy
-
-    base = experts_of(load_policy(base_checkpoint).module)
+    base = experts_of(load_saved_module(base_checkpoint))
     algo = small_config("minigrid/MT5-novel", transfer_from=base_checkpoint).build_algo()
     try:
         module = module_of(algo)
@@ -77,6 +80,35 @@ def test_transfer_freezes_the_base_experts_and_trains_new_heads(base_checkpoint)
 def test_transfer_from_a_mismatched_checkpoint_fails_clearly(base_checkpoint, model, message):
     with pytest.raises(ValueError, match=message):
         small_config("minigrid/MT5-novel", transfer_from=base_checkpoint, **model).build_algo()
+
+
+def module_for(obs_shape: tuple, transfer_from: str) -> MoorePPOTorchRLModule:
+    """A learner's MTPPO module for 2 tasks on observations of obs_shape, transferring from a checkpoint."""
+    space = gym.spaces.Dict({"obs": gym.spaces.Box(0.0, 255.0, obs_shape, np.float32), "task_id": gym.spaces.Discrete(2)})
+    return MoorePPOTorchRLModule(observation_space=space, action_space=gym.spaces.Discrete(7),
+                                 model_config={"method": "moore", "num_experts": 2, "transfer_from": transfer_from})
+
+
+def test_transfer_from_the_saved_rl_module_directory(base_checkpoint):
+    """The RLModule directory inside the checkpoint serves as well as the checkpoint."""
+    module_dir = str(Path(base_checkpoint).joinpath(*MODULE_PATH))
+    base = experts_of(load_saved_module(base_checkpoint))
+    module = module_for((3, 7, 7), module_dir)
+    assert all(torch.equal(experts_of(module)[k], base[k]) for k in base)
+    assert not any(p.requires_grad for p in module.critic.experts.parameters())
+
+
+@pytest.mark.parametrize("source, obs_shape, message", [
+    ("missing", (3, 7, 7), "does not exist; pass a checkpoint_NNNNNN directory"),
+    ("empty", (3, 7, 7), "is not a checkpoint with an RLModule"),
+    ("base", (12,), r"trained on observations of shape \(3, 7, 7\), this run's are \(12,\)"),
+])
+def test_transfer_from_a_bad_source_is_one_line_with_the_fix(base_checkpoint, tmp_path, source, obs_shape, message):
+    (tmp_path / "empty").mkdir()
+    path = base_checkpoint if source == "base" else str(tmp_path / source)
+    with pytest.raises(ValueError, match=message) as error:
+        module_for(obs_shape, path)
+    assert "\n" not in str(error.value)
 
 
 def test_transfer_sweep_through_the_console_script(tmp_path):

@@ -17,7 +17,7 @@ from rllib_moore.modules.experts import ConvExperts, MLPExperts
 from rllib_moore.modules.config import NetworkConfig, check_num_experts
 from rllib_moore.modules.network import MooreNetwork
 from rllib_moore.modules.numpy_network import NumpyNetwork, numpy_forward
-from rllib_moore.transfer import load_frozen_experts
+from rllib_moore.modules.transfer import load_frozen_experts
 
 
 def build_experts(obs_space: gym.spaces.Box, k: int, distinct_inputs: bool = True) -> torch.nn.Module:
