@@ -29,7 +29,7 @@ from rllib_moore.algorithms.replay import TaskBalancedReplay
 from rllib_moore.envs.multitask import register_envs, task_set_of
 from timing import timed
 
-SCHEDULE_ENV_STEPS = 20_000_000  # MT10: 2M vector steps, 2M updates (REFERENCE.md)
+SCHEDULE_ENV_STEPS = 20_000_000  # MT10: 2M vector steps, 2M updates (docs/authors_settings.md, Meta-World: MTSAC settings)
 
 
 def config(threads: int, gpus: int, num_experts: int) -> MTSACConfig:

@@ -1,6 +1,6 @@
 """Multi-task SAC (MTSAC) as the paper's authors ran it on MetaWorld.
 
-What differs from RLlib's SAC, and why (REFERENCE.md, the authors' settings):
+What differs from RLlib's SAC, and why (the authors' settings: docs/authors_settings.md, Meta-World: MTSAC settings):
 - a temperature per task: log_alpha is a vector of n_tasks (in the module), each sample's
   entropy terms use its own task's alpha, and each entry learns only from its task's samples;
 - task-balanced replay (replay.py): one buffer per task, every update draws
@@ -54,7 +54,7 @@ class MTSACConfig(MultiTaskConfigMixin, SACConfig):
 
     def __init__(self, algo_class=None):
         super().__init__(algo_class=algo_class or MTSAC)
-        # Paper / authors' settings (REFERENCE.md).
+        # Paper / authors' settings (docs/authors_settings.md, Meta-World: MTSAC settings).
         self.actor_lr = 3e-4
         self.critic_lr = 3e-4
         self.alpha_lr = 1e-4

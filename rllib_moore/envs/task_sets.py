@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-# MiniGrid task sets (REFERENCE.md, the authors' scripts). Order = task id.
+# MiniGrid task sets (the authors' scripts: docs/authors_settings.md, MiniGrid: MTPPO settings). Order = task id.
 MINIGRID_TASK_SETS: dict[str, list[str]] = {
     "MT3": [
         "MiniGrid-LavaGapS7-v0",

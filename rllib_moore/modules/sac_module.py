@@ -26,7 +26,7 @@ from rllib_moore.modules.network import MooreNetwork
 from rllib_moore.modules.ppo_module import check_multitask_space
 
 LOG_STD_MIN, LOG_STD_MAX = -10.0, 2.0
-# The MetaWorld networks (REFERENCE.md): Linear(400 -> 2|A|) heads, Xavier task encoder.
+# The MetaWorld networks (docs/authors_settings.md, Meta-World: MTSAC settings): Linear(400 -> 2|A|) heads, Xavier task encoder.
 SAC_NETWORK_DEFAULTS = {"head_hidden": None, "task_encoder_init": "xavier"}
 
 # forward_train outputs (all [B] unless noted).
