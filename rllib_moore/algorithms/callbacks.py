@@ -1,12 +1,28 @@
-"""Training-time metrics per task: episode return (and success) of each task's episodes."""
+"""Training-time metrics per task (episode return and success), and each trial's provenance."""
 
 from __future__ import annotations
 
+import json
+
+from pyarrow import fs as pafs
 from ray.rllib.callbacks.callbacks import RLlibCallback
 
 from rllib_moore.envs.multitask import TASK_ID, task_set_of
+from rllib_moore.provenance import PROVENANCE_FILE, provenance
 
 PER_TASK = "per_task"
+
+
+def record_provenance(filesystem: pafs.FileSystem, trial_dir: str) -> None:
+    """Appends this process's provenance to <trial_dir>/provenance.json (one record per start)."""
+    path = f"{trial_dir}/{PROVENANCE_FILE}"
+    records = []
+    if filesystem.get_file_info(path).type != pafs.FileType.NotFound:
+        with filesystem.open_input_stream(path) as f:
+            records = json.loads(f.read().decode())
+    filesystem.create_dir(trial_dir, recursive=True)
+    with filesystem.open_output_stream(path) as f:
+        f.write(json.dumps(records + [provenance()], indent=1).encode())
 
 
 class PerTaskMetricsCallback(RLlibCallback):
@@ -15,6 +31,12 @@ class PerTaskMetricsCallback(RLlibCallback):
     def __init__(self):
         super().__init__()
         self._task_names: list[str] | None = None
+
+    def on_algorithm_init(self, *, algorithm, metrics_logger=None, **kwargs) -> None:
+        """In a Tune trial, records the package versions and git commit in the trial directory."""
+        storage = getattr(algorithm, "_storage", None)  # Tune's StorageContext; None outside Tune
+        if storage is not None:
+            record_provenance(storage.storage_filesystem, storage.trial_fs_path)
 
     def on_episode_end(self, *, episode, env_runner=None, metrics_logger=None, **kwargs) -> None:
         if metrics_logger is None or env_runner is None:

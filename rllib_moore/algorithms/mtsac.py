@@ -38,6 +38,7 @@ from ray.rllib.utils.metrics import (
     TIMERS,
 )
 
+from rllib_moore.algorithms.checks import check_config
 from rllib_moore.algorithms.common import MultiTaskConfigMixin, balance_envs, set_multitask_defaults
 from rllib_moore.algorithms.guards import NonFiniteUpdateGuard
 from rllib_moore.algorithms.replay import TaskBalancedReplay
@@ -81,8 +82,27 @@ class MTSACConfig(MultiTaskConfigMixin, SACConfig):
     def get_default_learner_class(self):
         return MTSACTorchLearner
 
+    def multitask(
+        self,
+        *,
+        steps_per_iteration: int | None = None,
+        batch_size_per_task: int | None = None,
+        replay_capacity_per_task: int | None = None,
+        learning_starts_per_task: int | None = None,
+        eval_episodes_per_task: int | None = None,
+        eval_envs_per_task: int | None = None,
+        eval_protocol: str | None = None,
+        store_replay_in_checkpoints: bool | None = None,
+    ) -> "MTSACConfig":
+        """Sets the multi-task settings (None keeps the current value)."""
+        for name, value in dict(locals()).items():
+            if name != "self" and value is not None:
+                setattr(self, name, value)
+        return self
+
     @override(SACConfig)
     def validate(self) -> None:
+        check_config(self)  # every setting's type and range, model_config and env_config
         if self.env is not None and not self.in_evaluation:
             n = balance_envs(self)
             self.min_sample_timesteps_per_iteration = self.steps_per_iteration * n

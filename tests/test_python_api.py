@@ -1,0 +1,58 @@
+"""README's "Python API" section: its ```python snippets run as written (so they cannot drift)."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def python_api_snippets() -> list[str]:
+    """The ```python blocks of README.md's "## Python API" section, in order."""
+    text = (ROOT / "README.md").read_text()
+    m = re.search(r"^## Python API\n(.*?)(?=^## )", text, re.S | re.M)
+    assert m, 'README.md has no "## Python API" section'
+    blocks = re.findall(r"```python\n(.*?)```", m.group(1), re.S)
+    assert len(blocks) == 3, f"expected 3 python blocks (MTPPO, Tune, MTSAC), found {len(blocks)}"
+    return blocks
+
+
+def run_snippets(code: str, cwd: Path) -> subprocess.CompletedProcess:
+    """Runs code in a fresh Python process (its own Ray instance) in cwd."""
+    env = {**os.environ, "RAY_ENABLE_UV_RUN_RUNTIME_ENV": "0"}
+    return subprocess.run([sys.executable, "-c", code], cwd=cwd, capture_output=True, text=True, timeout=300, env=env)
+
+
+def test_mtppo_snippet_and_tune_sweep_run(tmp_path):
+    mtppo, sweep, _ = python_api_snippets()
+    assert "MTPPOConfig" in mtppo and "tune.Tuner" in sweep
+    checks = """
+assert logits.shape == (1, 7) and 0 <= action < 7, (logits.shape, action)
+assert result["num_env_steps_sampled_lifetime"] == 64 * 3, result["num_env_steps_sampled_lifetime"]
+assert results.num_errors == 0 and len(results) == 2, (results.num_errors, len(results))
+print("SEEDS", sorted(r.config["seed"] for r in results))
+"""
+    out = run_snippets(mtppo + sweep + checks, tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "SEEDS [0, 1]" in out.stdout, out.stdout[-2000:]
+    assert (tmp_path / "mt3_moore_checkpoint" / "learner_group" / "learner" / "rl_module" / "default_policy").is_dir()
+    trials = [p.parent for p in (tmp_path / "ray_results").glob("*/*/result.json")]
+    assert len(trials) == 2, trials
+    for trial in trials:  # every Tune trial records what produced it
+        (record,) = json.loads((trial / "provenance.json").read_text())
+        assert record["packages"]["ray"] and record["packages"]["torch"], record
+
+
+def test_mtsac_snippet_runs(tmp_path):
+    *_, mtsac = python_api_snippets()
+    assert "MTSACConfig" in mtsac and "metaworld/MT10-rand" in mtsac
+    out = run_snippets(mtsac + '\nprint("ITERATION", algo.iteration)\n', tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    lines = out.stdout.strip().splitlines()
+    assert 0.0 <= float(lines[-2]) <= 1.0, lines[-3:]  # the printed success rate
+    assert lines[-1] == "ITERATION 1", lines[-3:]
