@@ -42,14 +42,13 @@ def main() -> None:
     import torch
 
     from rllib_moore.algorithms import ALGORITHMS
-    from rllib_moore.cli import load_experiments, merge_config, parse_json_object, trial_param_space
+    from rllib_moore.spec import Overrides, load_experiments, param_space, parse_json_object
     from rllib_moore.envs import register_envs
 
-    (name, spec), = load_experiments(args.file).items()
-    if args.config:
-        spec["config"] = merge_config(spec.get("config") or {}, parse_json_object("--config", args.config, '{"seed": 1}'))
-    cli_args = argparse.Namespace(local_mode=args.local_mode, ray_num_gpus=None)
-    config = ALGORITHMS[spec["run"]].get_default_config().update_from_dict(trial_param_space(None, spec, cli_args, Path.cwd() / "ray_results"))
+    config_override = parse_json_object("--config", args.config, '{"seed": 1}') if args.config else None
+    (name, spec), = load_experiments(args.file, Overrides(config=config_override)).items()
+    space = param_space(spec, Path.cwd() / "ray_results", local_mode=args.local_mode)
+    config = ALGORITHMS[spec["run"]].get_default_config().update_from_dict(space)
     config.debugging(seed=args.seed)
     if args.learner_threads:
         config.learner_num_threads = args.learner_threads

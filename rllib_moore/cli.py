@@ -1,13 +1,8 @@
 """The `rllib` command: `rllib train file FILE.yaml`, `rllib evaluate CHECKPOINT`, `rllib list`.
 
-Ray dropped its own `rllib` command (2.41); this one reads the same YAML schema as
-RLlib's old tuned examples:
-
-    <experiment name>:
-      run: MTPPO                 # an algorithm of `rllib list`
-      env: minigrid/MT3          # a task set of `rllib list`
-      stop: {training_iteration: 100}
-      config: {...}              # AlgorithmConfig fields; grid_search allowed anywhere
+Ray dropped its own `rllib` command (2.41); this one reads the same YAML schema as RLlib's old
+tuned examples. The schema, its grids, the overrides and every check are rllib_moore/spec.py's;
+this module parses the command line, runs Tune and prints.
 """
 
 from __future__ import annotations
@@ -15,155 +10,26 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import math
 import os
 import sys
 from pathlib import Path
-from typing import Any
 
-import yaml
-
-
+from rllib_moore import spec as spec_lib
 from rllib_moore.errors import UsageError
-
-
-# ---------------------------------------------------------------------------------------
-# Reading and checking experiment files.
-
-
-def load_experiments(path: str) -> dict[str, dict]:
-    """The experiments of a YAML file, checked: {name: {run, env, stop, config, ...}}."""
-    file = Path(path)
-    if not file.is_file():
-        raise UsageError(f"experiment file '{path}' does not exist; give the path of a YAML file such as tuned_examples/minigrid_mt3_moore.yaml")
-    try:
-        experiments = yaml.safe_load(file.read_text())
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise UsageError(f"'{path}' is not valid YAML{where}: {getattr(e, 'problem', e)}; fix the YAML syntax there")
-    if not isinstance(experiments, dict) or not experiments:
-        raise UsageError(f"'{path}' must map experiment names to {{run, env, stop, config}}; see README.md 'YAML schema'")
-    for name, spec in experiments.items():
-        check_experiment(name, spec)
-        check_transfer_reference(name, spec, earlier=list(experiments)[: list(experiments).index(name)])
-    return experiments
-
-
-def check_transfer_reference(name: str, spec: dict, earlier: list[str]) -> None:
-    """`transfer_from: {experiment: NAME}` must name an experiment that runs earlier in the file."""
-    for variant in expand_grid(spec.get("config") or {}):
-        ref = (variant.get("model_config") or {}).get("transfer_from")
-        if isinstance(ref, dict) and (set(ref) != {"experiment"} or ref["experiment"] not in earlier):
-            raise UsageError(
-                f"experiment '{name}': transfer_from {ref} must be {{experiment: NAME}} with NAME an "
-                f"experiment earlier in the file ({', '.join(earlier) or 'none'}), or a checkpoint path")
-
-
-def check_experiment(name: str, spec: Any) -> None:
-    """Raises UsageError for anything in one experiment that cannot run."""
-    from rllib_moore.algorithms import ALGORITHMS
-    from rllib_moore.envs.multitask import TASK_SET_BUILDERS, get_task_set, unknown_name_message
-
-    if not isinstance(spec, dict):
-        raise UsageError(f"experiment '{name}' must be a mapping with run, env, stop and config keys")
-    unknown = set(spec) - {"run", "env", "stop", "config", "checkpoint_config", "num_samples"}
-    if unknown:
-        raise UsageError(f"experiment '{name}' has unknown key(s) {sorted(unknown)}; use run, env, stop, config, checkpoint_config, num_samples")
-    if "run" not in spec:
-        raise UsageError(f"experiment '{name}' has no 'run'; add 'run: MTPPO' (algorithms: {', '.join(ALGORITHMS)})")
-    if spec["run"] not in ALGORITHMS:
-        raise UsageError(f"experiment '{name}': {unknown_name_message('run', spec['run'], list(ALGORITHMS))}")
-    config = spec.get("config") or {}
-    if not isinstance(config, dict):
-        raise UsageError(f"experiment '{name}': 'config' must be a mapping of AlgorithmConfig fields")
-    env = spec.get("env", config.get("env"))
-    if env is None:
-        raise UsageError(f"experiment '{name}' has no 'env'; add e.g. 'env: minigrid/MT3' (see `rllib list`)")
-    for variant in expand_grid(config):
-        tasks = (variant.get("env_config") or {}).get("tasks")
-        try:
-            if not tasks and env not in TASK_SET_BUILDERS:
-                raise ValueError(unknown_name_message("env", env, list(TASK_SET_BUILDERS)))
-            task_set = get_task_set(env, tasks, seed=(variant.get("env_config") or {}).get("benchmark_seed", 0))
-            check_model_config(variant.get("model_config") or {}, task_set)
-            default = ALGORITHMS[spec["run"]].get_default_config()
-            for key in variant:
-                if key not in ("model_config", "env") and not hasattr(default, key):
-                    raise ValueError(unknown_name_message("config key", key, sorted(k for k in vars(default) if not k.startswith("_"))))
-            default.update_from_dict(variant)
-            logging.disable(logging.WARNING)  # RLlib's validate() warns about its API stack
-            try:
-                default.environment(env, env_config=variant.get("env_config") or {}).validate()  # e.g. task balance
-            finally:
-                logging.disable(logging.NOTSET)
-            if isinstance((variant.get("model_config") or {}).get("transfer_from"), str):
-                default.environment(env).get_rl_module_spec(env=task_set.make(0)).build()  # loads and checks the experts
-        except (ValueError, TypeError, AttributeError) as e:
-            raise UsageError(f"experiment '{name}': {str(e).strip().splitlines()[0]}")
-    known_checkpoint = {"checkpoint_frequency", "checkpoint_freq", "checkpoint_at_end", "num_to_keep", "keep_checkpoints_num"}
-    if not isinstance(spec.get("checkpoint_config") or {}, dict) or set(spec.get("checkpoint_config") or {}) - known_checkpoint:
-        raise UsageError(f"experiment '{name}': checkpoint_config {spec.get('checkpoint_config')} is invalid; use a mapping of {', '.join(sorted(known_checkpoint))}")
-    stop = spec.get("stop", {})
-    if not isinstance(stop, dict):
-        raise UsageError(f"experiment '{name}': 'stop' must be a mapping such as {{training_iteration: 100}}")
-
-
-def check_model_config(model_config: dict, task_set) -> None:
-    """The network settings are valid for this task set (method, heads, num_experts)."""
-    import gymnasium as gym
-    import numpy as np
-
-    from rllib_moore.modules.config import NetworkConfig, check_num_experts
-    from rllib_moore.modules.ppo_module import build_experts
-
-    cfg = NetworkConfig.from_model_config(model_config)
-    if cfg.method == "moore":
-        obs_space = gym.spaces.Box(-np.inf, np.inf, task_set.observation_shape())
-        check_num_experts(cfg, build_experts(obs_space, 1).out_dim)
-
-
-def expand_grid(config: Any) -> list[dict]:
-    """Every combination of the grid_search values in a (nested) config dict."""
-    if isinstance(config, dict):
-        if set(config) == {"grid_search"}:
-            return [v for option in config["grid_search"] for v in expand_grid(option)]
-        variants: list[dict] = [{}]
-        for key, value in config.items():
-            variants = [{**v, key: option} for v in variants for option in expand_grid(value)]
-        return variants
-    if isinstance(config, list):
-        variants = [[]]
-        for value in config:
-            variants = [v + [option] for v in variants for option in expand_grid(value)]
-        return variants
-    return [config]
 
 
 # ---------------------------------------------------------------------------------------
 # rllib train file
 
 
-def apply_command_line_overrides(experiments: dict[str, dict], args: argparse.Namespace) -> None:
-    """--num-seeds (seeds 0..N-1) and --config (keys merged into every config), then checked again."""
-    if args.num_seeds is not None and args.num_seeds < 1:
-        raise UsageError(f"--num-seeds {args.num_seeds} is invalid; use --num-seeds 1 or more")
-    override = parse_json_object("--config", args.config, '{"seed": 1}') if args.config is not None else {}
-    if args.num_seeds is not None:
-        override["seed"] = {"grid_search": list(range(args.num_seeds))}
-    if override:
-        for name, spec in experiments.items():
-            spec["config"] = merge_config(spec.get("config") or {}, override)
-            check_experiment(name, spec)
-
-
 def train(args: argparse.Namespace) -> int:
     """Runs the experiments of a YAML file with Ray Tune."""
-    experiments = load_experiments(args.file)
-    apply_command_line_overrides(experiments, args)
-    stop_override = None
-    if args.stop is not None:
-        stop_override = parse_json_object("--stop", args.stop, '{"training_iteration": 2}')
+    overrides = spec_lib.Overrides(
+        config=spec_lib.parse_json_object("--config", args.config, '{"seed": 1}') if args.config is not None else None,
+        stop=spec_lib.parse_json_object("--stop", args.stop, '{"training_iteration": 2}') if args.stop is not None else None,
+        num_seeds=args.num_seeds,
+    )
+    experiments = spec_lib.load_experiments(args.file, overrides)
     storage = Path(args.storage_path or Path.cwd() / "ray_results").expanduser().resolve()
     for name in experiments:
         exp_dir = storage / name
@@ -177,7 +43,8 @@ def train(args: argparse.Namespace) -> int:
 
     if not args.ray_address:
         for name, spec in experiments.items():
-            check_trials_fit(name, spec, args)
+            spec_lib.check_trials_fit(name, spec, num_cpus=args.ray_num_cpus or os.cpu_count() or 1,
+                                      num_gpus=args.ray_num_gpus, local_mode=args.local_mode)
 
     # Tune saves the experiment state that --resume reads at most every 10 s by default: a kill
     # could then lose the iterations since. Every 2 s keeps a kill's loss to the last iteration.
@@ -197,11 +64,11 @@ def train(args: argparse.Namespace) -> int:
     failed = False
     for name, spec in experiments.items():
         algo_cls = ALGORITHMS[spec["run"]]
-        param_space = trial_param_space(algo_cls, spec, args, storage)
+        param_space = spec_lib.param_space(spec, storage, local_mode=args.local_mode, num_gpus=args.ray_num_gpus)
         run_config = tune.RunConfig(
             name=name,
             storage_path=str(storage),
-            stop=stop_override if stop_override is not None else spec.get("stop", {}),
+            stop=spec.get("stop", {}),
             checkpoint_config=checkpoint_config(spec, args),
             callbacks=[_make_progress_printer()()],
             verbose=1 if args.verbose > 0 else 0,
@@ -229,8 +96,7 @@ def checkpoint_config(spec: dict, args: argparse.Namespace):
     """The experiment's checkpoint_config (RLlib's old names accepted), the command line's flags on top."""
     from ray import tune
 
-    names = {"checkpoint_freq": "checkpoint_frequency", "keep_checkpoints_num": "num_to_keep"}
-    given = {names.get(k, k): v for k, v in (spec.get("checkpoint_config") or {}).items()}
+    given = spec_lib.checkpoint_config_kwargs(spec)
     if args.checkpoint_freq:
         given["checkpoint_frequency"] = args.checkpoint_freq
     if args.checkpoint_at_end:
@@ -238,87 +104,6 @@ def checkpoint_config(spec: dict, args: argparse.Namespace):
     if args.keep_checkpoints_num is not None:
         given["num_to_keep"] = args.keep_checkpoints_num
     return tune.CheckpointConfig(**given)
-
-
-def parse_json_object(option: str, text: str, example: str) -> dict:
-    """The JSON object given to a command-line option, or a UsageError."""
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError:
-        value = None
-    if not isinstance(value, dict):
-        raise UsageError(f"{option} {text!r} is not a JSON object; use e.g. {option} '{example}'")
-    return value
-
-
-def merge_config(config: dict, override: dict) -> dict:
-    """config with override's keys set; nested mappings (model_config, env_config) are merged."""
-    merged = dict(config)
-    for key, value in override.items():
-        if isinstance(value, dict) and isinstance(merged.get(key), dict) and "grid_search" not in value:
-            merged[key] = merge_config(merged[key], value)
-        else:
-            merged[key] = value
-    return merged
-
-
-def resolve_transfer_references(config: Any, storage: Path) -> Any:
-    """Turns every `transfer_from: {experiment: NAME}` into a Tune sample_from that finds, for each
-    trial, the checkpoint of NAME's trial with the same seed and network."""
-    from ray import tune
-
-    from rllib_moore.transfer import find_base_checkpoint
-
-    if isinstance(config, dict):
-        if set(config) == {"experiment"}:
-            base_dir = str(storage / config["experiment"])
-            return tune.sample_from(lambda spec: find_base_checkpoint(base_dir, spec.config))
-        return {k: resolve_transfer_references(v, storage) for k, v in config.items()}
-    if isinstance(config, list):
-        return [resolve_transfer_references(v, storage) for v in config]
-    return config
-
-
-def trial_param_space(algo_cls, spec: dict, args: argparse.Namespace, storage: Path) -> dict:
-    """The Tune param_space of one experiment: the file's config plus the CLI's settings."""
-    return resolve_transfer_references(config_with_cli_settings(spec, args), storage)
-
-
-def config_with_cli_settings(spec: dict, args: argparse.Namespace) -> dict:
-    """The file's config with its env and the command line's settings (--local-mode, --ray-num-gpus)."""
-    config = dict(spec.get("config") or {})
-    config["env"] = spec.get("env", config.get("env"))
-    if args.local_mode:
-        config.update(num_env_runners=0, evaluation_num_env_runners=0, evaluation_parallel_to_training=False)
-    if args.ray_num_gpus and "num_gpus_per_learner" not in config:
-        config["num_gpus_per_learner"] = 1
-    return config
-
-
-def check_trials_fit(name: str, spec: dict, args: argparse.Namespace) -> None:
-    """Raises UsageError if a trial needs more CPUs (or GPUs) than the local Ray instance will
-    have: Tune would otherwise leave it pending forever. Checks CPUs against --ray-num-cpus or
-    this machine's count (Ray's own count is never higher), GPUs only against --ray-num-gpus."""
-    from rllib_moore.algorithms import ALGORITHMS
-
-    available = {"CPU": args.ray_num_cpus or os.cpu_count() or 1}
-    if args.ray_num_gpus is not None:
-        available["GPU"] = args.ray_num_gpus
-    option = {"CPU": "--ray-num-cpus", "GPU": "--ray-num-gpus"}
-    logging.disable(logging.WARNING)  # RLlib's validate() warns about its API stack
-    try:
-        needs = [ALGORITHMS[spec["run"]].default_resource_request(variant).required_resources
-                 for variant in expand_grid(config_with_cli_settings(spec, args))]
-    finally:
-        logging.disable(logging.NOTSET)
-    for need in needs:
-        for kind, have in available.items():
-            if need.get(kind, 0) > have:
-                raise UsageError(
-                    f"experiment '{name}': a trial needs {need[kind]:g} {kind}s (main process, env runners, "
-                    f"learners) but the local Ray instance has {have:g}; pass {option[kind]} "
-                    f"{math.ceil(need[kind])}, or lower num_env_runners, evaluation_num_env_runners or num_learners"
-                )
 
 
 def _make_progress_printer():

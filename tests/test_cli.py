@@ -77,31 +77,14 @@ def test_resume_a_finished_experiment_reruns_nothing(trained):
     assert result_file.read_text().count("\n") == lines_before  # the finished trial did not run again
 
 
+# The file-level errors; every setting's error is tests/test_spec.py's (in-process, and seven of
+# them through this command).
 BAD_YAML = {
     "missing.yaml": (None, "does not exist"),
     "syntax.yaml": ("exp:\n  run: MTPPO\n  env: [minigrid/MT3\n", "is not valid YAML"),
-    "run.yaml": ("exp:\n  run: MTPP0\n  env: minigrid/MT3\n", "unknown run 'MTPP0'; did you mean 'MTPPO'"),
-    "env.yaml": ("exp:\n  run: MTPPO\n  env: minigrid/MT4\n", "unknown env 'minigrid/MT4'; did you mean"),
-    "task.yaml": ("exp:\n  run: MTPPO\n  env: custom\n  config:\n    env_config:\n      tasks: [MiniGrid-Nope-v0]\n",
-                  "unknown task 'MiniGrid-Nope-v0'"),
-    "method.yaml": ("exp:\n  run: MTPPO\n  env: minigrid/MT3\n  config:\n    model_config: {method: moorr}\n",
-                    "unknown method 'moorr'; did you mean 'moore'"),
-    "experts.yaml": ("exp:\n  run: MTPPO\n  env: minigrid/MT3\n  config:\n    model_config: {num_experts: 0}\n",
-                     "num_experts=0 is invalid"),
-    "grid.yaml": ("exp:\n  run: MTPPO\n  env: minigrid/MT3\n  config:\n    model_config:\n      method: {grid_search: [moore, mooe]}\n",
-                  "unknown method 'mooe'"),
-    "heads.yaml": ("exp:\n  run: MTPPO\n  env: minigrid/MT3\n  config:\n    model_config: {heads: double}\n",
-                   "unknown heads 'double'"),
-    "too_many_experts.yaml": ("exp:\n  run: MTPPO\n  env: minigrid/MT3\n  config:\n    model_config: {num_experts: 1025}\n",
-                              "Gram-Schmidt cannot make more orthonormal vectors than dimensions"),
-    "typo.yaml": ("exp:\n  run: MTPPO\n  env: minigrid/MT3\n  config:\n    stesp_per_task: 10\n",
-                  "unknown config key 'stesp_per_task'; did you mean 'steps_per_task'"),
-    "norun.yaml": ("exp:\n  env: minigrid/MT3\n", "has no 'run'"),
-    "checkpoints.yaml": ("exp:\n  run: MTPPO\n  env: minigrid/MT3\n  checkpoint_config: {every: 3}\n",
-                         "checkpoint_config {'every': 3} is invalid"),
-    "unbalanced.yaml": ("exp:\n  run: MTSAC\n  env: metaworld/MT10-rand\n  config:\n    num_envs_per_env_runner: 15\n",
-                        "cannot give 10 tasks equal samples; use a multiple of 10"),
     "notamapping.yaml": ("- a\n- b\n", "must map experiment names"),
+    "method.yaml": ("exp:\n  run: MTPPO\n  env: minigrid/MT3\n  config:\n    model_config: {method: moorr}\n",
+                    "config.model_config.method: 'moorr' is invalid; did you mean 'moore'?"),
 }
 
 
@@ -144,5 +127,5 @@ def test_list(tmp_path):
     out = rllib("list", cwd=tmp_path, timeout=120)
     assert out.returncode == 0
     for word in ("minigrid/MT3", "minigrid/MT5", "minigrid/MT7", "metaworld/MT10-rand", "metaworld/MT50-rand",
-                 "LavaGapS7", "pick-place", "(50 tasks)", "moore", "moe", "mtppo", "MTPPO"):
+                 "LavaGapS7", "pick-place", "(50 tasks)", "moore", "moe", "single_expert", "MTPPO"):
         assert word in out.stdout

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from rllib_moore.cli import apply_command_line_overrides, build_parser, expand_grid, load_experiments
+from rllib_moore.spec import Overrides, expand_grid, load_experiments
 
 ROOT = Path(__file__).resolve().parents[1]
 FILES = sorted((ROOT / "tuned_examples").rglob("*.yaml"))
@@ -26,7 +26,7 @@ def test_sweeps_have_the_papers_seeds_and_methods():
     mt3 = variants("tuned_examples/sweeps/minigrid_mt3_methods.yaml", "mt3-methods")
     assert len(mt3) == 3 * 2 * 30
     assert {(v["model_config"]["method"], v["model_config"]["heads"]) for v in mt3} == {
-        (m, h) for m in ("moore", "moe", "mtppo") for h in ("multi", "single")}
+        (m, h) for m in ("moore", "moe", "single_expert") for h in ("multi", "single")}
     mt10 = variants("tuned_examples/sweeps/mt10_methods.yaml", "mt10-methods")
     assert {v["seed"] for v in mt10} == set(range(10)) and {v["model_config"]["num_experts"] for v in mt10} == {4}
     ks = {v["model_config"]["num_experts"] for v in variants("tuned_examples/sweeps/minigrid_mt7_num_experts.yaml", "mt7-num-experts")}
@@ -45,10 +45,8 @@ def test_transfer_sweep_references_its_base_experiment():
 
 
 def test_num_seeds_and_config_override_every_experiment():
-    experiments = load_experiments(str(ROOT / "tuned_examples/sweeps/minigrid_mt3_methods.yaml"))
-    args = build_parser().parse_args(["train", "file", "x.yaml", "--num-seeds", "2",
-                                      "--config", '{"steps_per_task": 500, "model_config": {"num_experts": 3}}'])
-    apply_command_line_overrides(experiments, args)
+    overrides = Overrides(num_seeds=2, config={"steps_per_task": 500, "model_config": {"num_experts": 3}})
+    experiments = load_experiments(str(ROOT / "tuned_examples/sweeps/minigrid_mt3_methods.yaml"), overrides)
     for spec in experiments.values():
         config = spec["config"]
         assert config["seed"] == {"grid_search": [0, 1]} and config["steps_per_task"] == 500

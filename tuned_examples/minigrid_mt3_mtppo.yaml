@@ -10,7 +10,7 @@ minigrid-mt3-mtppo:
   config:
     seed: 0
     model_config:
-      method: mtppo        # one expert, no task encoder
+      method: single_expert  # one expert, no task encoder (the MTPPO baseline)
       heads: multi
     # Evaluation on its own env runner, in parallel to training (it evaluates the weights
     # each iteration starts with); --local-mode runs it in the driver, after training.

@@ -15,7 +15,7 @@ mt10-mtsac:
     env_config:
       benchmark_seed: 0      # fixes the 50 goal/object variations of every task
     model_config:
-      method: mtsac
+      method: single_expert   # one expert, no task encoder (the MTSAC baseline)
       heads: single
       task_id_in_input: true
     replay_capacity_per_task: 1000000

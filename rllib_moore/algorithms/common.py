@@ -5,6 +5,7 @@ from __future__ import annotations
 from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
 
 from rllib_moore.algorithms.callbacks import PerTaskMetricsCallback
+from rllib_moore.algorithms.checks import check_config_dict
 from rllib_moore.algorithms.env_runner import MultiTaskEnvRunner
 from rllib_moore.algorithms.evaluation import evaluate_per_task
 from rllib_moore.envs.multitask import task_set_of
@@ -14,7 +15,9 @@ class MultiTaskConfigMixin:
     """AlgorithmConfig addition: `model_config` in config dicts, as the YAML files write it."""
 
     def update_from_dict(self, config_dict: dict):
-        """Also accepts `model_config` (the RLModule's); the rest as AlgorithmConfig does."""
+        """Also accepts `model_config` (the RLModule's); the rest as AlgorithmConfig does, each
+        key and value checked first (an unknown key or a bad value raises SettingError)."""
+        check_config_dict(self, config_dict)
         config_dict = dict(config_dict)
         if "model_config" in config_dict:
             self.rl_module(model_config=config_dict.pop("model_config"))

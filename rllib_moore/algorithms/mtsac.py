@@ -38,6 +38,7 @@ from ray.rllib.utils.metrics import (
     TIMERS,
 )
 
+from rllib_moore.algorithms.checks import check_config
 from rllib_moore.algorithms.common import MultiTaskConfigMixin, balance_envs, set_multitask_defaults
 from rllib_moore.algorithms.guards import NonFiniteUpdateGuard
 from rllib_moore.algorithms.replay import TaskBalancedReplay
@@ -101,6 +102,7 @@ class MTSACConfig(MultiTaskConfigMixin, SACConfig):
 
     @override(SACConfig)
     def validate(self) -> None:
+        check_config(self)  # every setting's type and range, model_config and env_config
         if self.env is not None and not self.in_evaluation:
             n = balance_envs(self)
             self.min_sample_timesteps_per_iteration = self.steps_per_iteration * n

@@ -6,7 +6,6 @@ Observation convention, shared by MiniGrid and MetaWorld:
 
 from __future__ import annotations
 
-import difflib
 import functools
 from dataclasses import dataclass
 from typing import Callable
@@ -14,6 +13,7 @@ from typing import Callable
 import gymnasium as gym
 
 from rllib_moore.envs.task_sets import MINIGRID_TASK_SETS, MINIGRID_TRANSFER, short_task_name
+from rllib_moore.rules import STRING, Rule, SettingError, check_settings, integer, list_of, unknown_name_message
 
 OBS = "obs"
 TASK_ID = "task_id"
@@ -107,6 +107,27 @@ TASK_SET_BUILDERS: dict[str, Callable[[int], TaskSet]] = {
 }
 
 
+def env_config_rules(env: str) -> dict[str, Rule]:
+    """The `env_config` keys a task set reads, and their rules."""
+    rules = {"tasks": list_of(STRING)}  # any list of gymnasium ids instead of the named set
+    if env.startswith("metaworld/"):
+        rules["benchmark_seed"] = integer(0)  # fixes the 50 goal/object variations of every task
+    return rules
+
+
+def check_env_config(env: str, env_config: dict) -> TaskSet:
+    """The task set of `env` and `env_config`, both checked (SettingError with the fix)."""
+    if not isinstance(env, str):
+        raise SettingError(f"env: {env!r} is invalid; use a task set name ({', '.join(TASK_SET_BUILDERS)})")
+    if not env_config.get("tasks") and env not in TASK_SET_BUILDERS:
+        raise SettingError(f"env: {unknown_name_message('task set', env, list(TASK_SET_BUILDERS))}")
+    check_settings(env_config, env_config_rules(env), "env_config")
+    try:
+        return get_task_set(env, env_config.get("tasks"), seed=env_config.get("benchmark_seed", 0))
+    except ValueError as e:
+        raise SettingError(f"env_config.tasks: {e}") from None
+
+
 def get_task_set(env: str, tasks: list[str] | None = None, *, seed: int = 0) -> TaskSet:
     """The TaskSet of a registered name, or of a user-given list of gymnasium ids (`tasks`)."""
     return _cached_task_set(env, tuple(tasks) if tasks else None, seed)
@@ -139,14 +160,6 @@ def _custom_task_set(name: str, tasks: list[str]) -> TaskSet:
     if all(t.startswith("MiniGrid-") for t in tasks):
         return _minigrid_task_set(name, tasks)
     return TaskSet(name, tuple(tasks), lambda t: gym.make(t, disable_env_checker=True))
-
-
-def unknown_name_message(kind: str, value, valid: list[str]) -> str:
-    """'unknown env 'x'; did you mean 'y'? valid: ...' (one line)."""
-    close = difflib.get_close_matches(str(value), [str(v) for v in valid], n=1, cutoff=0.4)
-    hint = f"; did you mean '{close[0]}'?" if close else ""
-    shown = ", ".join(map(str, valid[:12])) + (", ..." if len(valid) > 12 else "")
-    return f"unknown {kind} '{value}'{hint} (valid: {shown})"
 
 
 def pinned_tasks(num_envs: int, num_tasks: int) -> list[int]:

@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+import logging
+from dataclasses import dataclass, fields, replace
 
-METHODS = ("moore", "moe", "mtppo", "mtsac")
-SINGLE_EXPERT_METHODS = ("mtppo", "mtsac")  # one expert, no task encoder
+from rllib_moore.rules import BOOL, NONE, STRING, Rule, SettingError, check_settings, choice, integer
+
+METHODS = ("moore", "moe", "single_expert")
+SINGLE_EXPERT_METHODS = ("single_expert",)  # one expert, no task encoder: the MTPPO / MTSAC baselines
+# Earlier names of the one-expert network (they named the algorithm too): still read, with a warning.
+METHOD_ALIASES = {"mtppo": "single_expert", "mtsac": "single_expert"}
 HEAD_KINDS = ("multi", "single")
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -20,33 +27,23 @@ class NetworkConfig:
     task_encoder_init: str = "default"  # "default" (PyTorch) or "xavier" (MetaWorld)
     task_id_in_input: bool = False  # concatenate the one-hot task id to a vector input (the paper's MTSAC)
     first_expert: int = 0  # the expert Gram-Schmidt starts from (the paper's u1/u2/u3 ablation)
-    transfer_from: str | None = None  # a checkpoint whose experts are loaded and frozen (rllib_moore/transfer.py)
+    transfer_from: str | None = None  # a checkpoint whose experts are loaded and frozen (modules/transfer.py)
     compiled_mixing: bool = True  # fuse Gram-Schmidt + mix + tanh with torch.compile for large CPU batches (modules/mixing.py)
     numpy_inference: bool = True  # env runners' and evaluation's forward of conv experts in numpy (modules/numpy_network.py)
     distinct_inputs: bool = True  # repeated views and 4x4 windows computed once on large CPU batches (modules/distinct.py)
 
     @classmethod
     def from_model_config(cls, model_config: dict) -> "NetworkConfig":
-        """Reads and checks the known keys of an RLModule's model_config."""
-        from rllib_moore.envs.multitask import unknown_name_message
-
+        """The network settings of an RLModule's model_config, checked; keys the algorithm
+        itself adds (RLlib's `twin_q`, `vf_share_layers`) are left to it."""
         known = {f.name for f in fields(cls)}
-        cfg = cls(**{k: v for k, v in dict(model_config or {}).items() if k in known})
-        if cfg.method not in METHODS:
-            raise ValueError(unknown_name_message("method", cfg.method, list(METHODS)))
-        if cfg.heads not in HEAD_KINDS:
-            raise ValueError(unknown_name_message("heads", cfg.heads, list(HEAD_KINDS)))
-        if not isinstance(cfg.num_experts, int) or isinstance(cfg.num_experts, bool) or cfg.num_experts < 1:
-            raise ValueError(f"num_experts={cfg.num_experts!r} is invalid; set num_experts to an integer >= 1")
-        if not isinstance(cfg.first_expert, int) or not 0 <= cfg.first_expert < cfg.k:
-            raise ValueError(f"first_expert={cfg.first_expert!r} is invalid; use an expert index 0..{cfg.k - 1}")
-        for flag in ("compiled_mixing", "numpy_inference", "distinct_inputs"):
-            if not isinstance(getattr(cfg, flag), bool):
-                raise ValueError(f"{flag}={getattr(cfg, flag)!r} is invalid; use true or false")
-        if cfg.task_encoder_init not in ("default", "xavier"):
-            raise ValueError(
-                f"task_encoder_init={cfg.task_encoder_init!r} is invalid; use 'default' or 'xavier'"
-            )
+        given = {k: v for k, v in dict(model_config or {}).items() if k in known}
+        check_settings(given, MODEL_CONFIG_RULES, "model_config")
+        cfg = cls(**given)
+        if cfg.method in METHOD_ALIASES:
+            cfg = replace(cfg, method=canonical_method(cfg.method))
+        if not 0 <= cfg.first_expert < cfg.k:
+            raise SettingError(f"model_config.first_expert: {cfg.first_expert!r} is invalid; use an expert index 0..{cfg.k - 1}")
         return cfg
 
     @property
@@ -55,11 +52,44 @@ class NetworkConfig:
         return 1 if self.method in SINGLE_EXPERT_METHODS else self.num_experts
 
 
+def canonical_method(method: str) -> str:
+    """The method's current name ('mtppo' and 'mtsac' -> 'single_expert', with a deprecation line)."""
+    if method in METHOD_ALIASES:
+        logger.warning("model_config.method '%s' is deprecated; use '%s' (the same network)", method, METHOD_ALIASES[method])
+        return METHOD_ALIASES[method]
+    return method
+
+
+MODEL_CONFIG_RULES: dict[str, Rule] = {
+    "method": Rule(choice(*METHODS).expect, choice(*METHODS, *METHOD_ALIASES).test, METHODS),  # aliases read, not offered
+    "num_experts": integer(1),
+    "heads": choice(*HEAD_KINDS),
+    "head_hidden": integer(1) | NONE,
+    "task_encoder_init": choice("default", "xavier"),
+    "task_id_in_input": BOOL,
+    "first_expert": integer(0),
+    "transfer_from": STRING | NONE,
+    "compiled_mixing": BOOL,
+    "numpy_inference": BOOL,
+    "distinct_inputs": BOOL,
+}
+assert set(MODEL_CONFIG_RULES) == {f.name for f in fields(NetworkConfig)}, "every network setting has its rule"
+
+
+def check_model_config(model_config: dict, place: str = "model_config") -> NetworkConfig:
+    """The user's model_config checked: unknown keys (with a "did you mean"), types, ranges."""
+    if not isinstance(model_config, dict):
+        raise SettingError(f"{place}: {model_config!r} is invalid; use a mapping of network settings ({', '.join(MODEL_CONFIG_RULES)})")
+    check_settings(model_config, MODEL_CONFIG_RULES, place)
+    return NetworkConfig.from_model_config(model_config)
+
+
 def check_num_experts(cfg: NetworkConfig, representation_size: int) -> None:
     """MOORE needs k <= d: Gram-Schmidt makes at most d orthonormal vectors in R^d."""
     if cfg.method == "moore" and cfg.k > representation_size:
-        raise ValueError(
-            f"num_experts={cfg.k} is larger than the representation size {representation_size}: "
+        raise SettingError(
+            f"model_config.num_experts: {cfg.k} is larger than the representation size {representation_size}: "
             f"Gram-Schmidt cannot make more orthonormal vectors than dimensions; "
             f"use num_experts <= {representation_size}"
         )
+

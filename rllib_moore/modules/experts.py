@@ -107,6 +107,9 @@ def _native_convolution():
         torch.backends.mkldnn.enabled = enabled
 
 
+MLP_HIDDEN = (400, 400, 400)  # the paper's Meta-World expert
+
+
 class MLPExperts(nn.Module):
     """k MLPs (ReLU between layers, linear last layer) as batched matmuls.
 
@@ -117,7 +120,7 @@ class MLPExperts(nn.Module):
 
     inputs_repeat = False  # continuous states (and actions) do not
 
-    def __init__(self, num_experts: int, in_dim: int, hidden: tuple[int, ...] = (400, 400, 400)):
+    def __init__(self, num_experts: int, in_dim: int, hidden: tuple[int, ...] = MLP_HIDDEN):
         super().__init__()
         k = self.num_experts = num_experts
         self.weights = nn.ParameterList()
@@ -134,3 +137,12 @@ class MLPExperts(nn.Module):
         for i, (w, bias) in enumerate(zip(self.weights, self.biases)):
             h = torch.baddbmm(bias, torch.relu(h) if i else h, w)  # [k, B, d]
         return h.transpose(0, 1)
+
+
+def representation_size(obs_shape: tuple[int, ...]) -> int:
+    """d, the size of one expert's output for a task observation of this shape (before building it)."""
+    if len(obs_shape) == 3:  # ConvExperts: three 2x2 convolutions, 64 channels
+        return 64 * (obs_shape[1] - 3) * (obs_shape[2] - 3)
+    if len(obs_shape) == 1:  # MLPExperts' last hidden layer
+        return MLP_HIDDEN[-1]
+    raise ValueError(f"observation shape {obs_shape} is not supported; use [C, H, W] images or flat vectors")

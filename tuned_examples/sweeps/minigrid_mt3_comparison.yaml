@@ -14,7 +14,7 @@ mt3-comparison:
       grid_search: [0, 1, 2]
     model_config:
       method:
-        grid_search: [moore, moe, mtppo]
+        grid_search: [moore, moe, single_expert]
       num_experts: 2
       heads: multi
     evaluation_num_env_runners: 1

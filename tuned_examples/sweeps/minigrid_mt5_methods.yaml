@@ -15,7 +15,7 @@ mt5-methods:
         23, 24, 25, 26, 27, 28, 29]
     model_config:
       method:
-        grid_search: [moore, moe, mtppo]
+        grid_search: [moore, moe, single_expert]
       num_experts: 3
       heads:
         grid_search: [multi, single]

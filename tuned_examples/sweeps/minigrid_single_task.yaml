@@ -15,7 +15,7 @@ single-task:
       grid_search: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21, 22,
         23, 24, 25, 26, 27, 28, 29]
     model_config:
-      method: mtppo
+      method: single_expert
       heads: multi
     env_config:
       tasks:

@@ -33,7 +33,7 @@ mt10-mtsac:
     seed:
       grid_search: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]
     model_config:
-      method: mtsac
+      method: single_expert   # one expert, no task encoder (the MTSAC baseline)
       heads: single
       task_id_in_input: true
     replay_capacity_per_task: 1000000
