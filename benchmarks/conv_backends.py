@@ -1,7 +1,7 @@
 """The MiniGrid experts' forward (k = 2 and 4, no gradient) with oneDNN's and PyTorch's own CPU
 convolution, at the env runners' and the learner's batch sizes, inside a Ray worker (where env
 runners run, one torch thread). Writes JSON with the median times; ConvExperts picks the
-faster backend by batch size (NATIVE_CONV_MAX_ROWS).
+faster backend by batch size (FastPaths.native_conv_max_rows, rllib_moore/modules/fast_paths.py).
 
     python benchmarks/conv_backends.py --out benchmarks/results/conv_backends.json
 """
@@ -48,7 +48,7 @@ def main() -> None:
     import ray
     import torch
 
-    from rllib_moore.modules.experts import NATIVE_CONV_MAX_ROWS
+    from rllib_moore.modules.fast_paths import FastPaths
 
     ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     remote = ray.remote(num_cpus=1)(measure)
@@ -56,7 +56,7 @@ def main() -> None:
     ray.shutdown()
     record = {
         "torch": torch.__version__,
-        "native_conv_max_rows": NATIVE_CONV_MAX_ROWS,
+        "native_conv_max_rows": FastPaths().native_conv_max_rows,
         "ray_worker": in_worker,
     }
     with open(args.out, "w") as f:

@@ -3,7 +3,7 @@
 The views come from random-action rollouts of the MT3 tasks (resets included). For each batch
 size: the fraction of distinct windows, and the median ms of the forward (no grad) and of the
 forward + backward, dense and on windows interleaved in one process, with the learner's 2 torch
-threads. These set experts.DISTINCT_WINDOWS_MIN_ROWS.
+threads. These set FastPaths.distinct_windows_min_rows (rllib_moore/modules/fast_paths.py).
 
     python benchmarks/distinct_windows.py --out benchmarks/results/distinct_windows.json
 """
@@ -20,6 +20,7 @@ import torch
 
 from rllib_moore.envs import get_task_set
 from rllib_moore.modules.experts import ConvExperts, distinct_windows
+from rllib_moore.modules.fast_paths import ConvPaths, FastPaths
 from timing import median_time
 
 
@@ -50,10 +51,12 @@ def main() -> None:
     views = mt3_views(6000)
     experts = ConvExperts(2, (3, 7, 7))
 
-    def dense(x: torch.Tensor) -> torch.Tensor:
-        return experts._flatten(experts.net(x))
+    fast = FastPaths()
 
-    forwards = {"dense": dense, "windows": experts}
+    def on_windows(x: torch.Tensor) -> torch.Tensor:
+        return ConvPaths(fast)(experts, x)  # the windows where they repeat enough, else dense
+
+    forwards = {"dense": experts, "windows": on_windows}
     rows_out = []
     for rows in (64, 128, 192, 256, 768, 2000, 6000):
         x = views[torch.randperm(len(views))[:rows]]
@@ -68,7 +71,7 @@ def main() -> None:
                 if rows <= 2000:
                     times[f"{name}_fwd_bwd_ms"].append(1e3 * median_time(lambda: forward(x).backward(grad), repeats))
         row = {"rows": rows, "windows": len(index), "distinct_windows": len(windows),
-               "distinct_fraction": len(windows) / len(index), "window_path_taken": distinct_windows(x) is not None}
+               "distinct_fraction": len(windows) / len(index), "window_path_taken": distinct_windows(x, fast.distinct_windows_max_fraction) is not None}
         row.update({name: float(np.median(t)) for name, t in times.items() if t})
         print(row, flush=True)
         rows_out.append(row)

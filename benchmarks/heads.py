@@ -1,6 +1,7 @@
 """Multi-head output functions: MultiHead's two forms, grouped by task and every head on every
 sample (batched matmuls over the stacked weights). Writes JSON with the median forward (no
-autograd) and forward+backward times, which set ALL_HEADS_MAX_ROWS_X_HEADS.
+autograd) and forward+backward times, which set FastPaths.all_heads_max_rows_x_heads
+(rllib_moore/modules/fast_paths.py). MultiHead.forward is the every-head form.
 
     python benchmarks/heads.py --out benchmarks/results/heads.json
 """
@@ -12,7 +13,8 @@ import json
 
 import torch
 
-from rllib_moore.modules.heads import ALL_HEADS_MAX_ROWS_X_HEADS, MultiHead
+from rllib_moore.modules.fast_paths import FastPaths
+from rllib_moore.modules.heads import MultiHead
 from timing import median_time
 
 
@@ -32,11 +34,11 @@ def main() -> None:
         for batch in (3, 7, 16, 48, 768):
             v = torch.randn(batch, 1024)
             task_id = torch.arange(batch) % num_tasks  # one row per task and vector step, as the env runners sample
-            assert torch.allclose(head.forward_grouped(v, task_id), head.forward_all_heads(v, task_id), atol=1e-5)
+            assert torch.allclose(head.forward_grouped(v, task_id), head(v, task_id), atol=1e-5)
             repeats = 30 if batch == 768 else 300
             row = {"num_tasks": num_tasks, "batch": batch}
             for name in ("forward_grouped", "forward_all_heads"):
-                fn = getattr(head, name)
+                fn = head.forward_grouped if name == "forward_grouped" else head.forward
                 with torch.no_grad():
                     row[f"{name}_ms"] = median_ms(lambda: fn(v, task_id), repeats)
                 row[f"{name}_with_backward_ms"] = median_ms(lambda: fn(v, task_id).sum().backward(), repeats)
@@ -44,7 +46,7 @@ def main() -> None:
             rows.append(row)
             print(row, flush=True)
     with open(args.out, "w") as f:
-        json.dump({"threads": args.threads, "all_heads_max_rows_x_heads": ALL_HEADS_MAX_ROWS_X_HEADS, "rows": rows}, f, indent=1)
+        json.dump({"threads": args.threads, "all_heads_max_rows_x_heads": FastPaths().all_heads_max_rows_x_heads, "rows": rows}, f, indent=1)
 
 
 if __name__ == "__main__":

@@ -6,8 +6,8 @@
    minibatches, the MT10 MTSAC batch), eager and compiled in alternation: medians.
 2. One MT3 MTPPO learner update (8 epochs over one 6000-row batch, the tuned example's network
    and learner_num_threads 2), on the same sampled episodes, eager and compiled in alternation.
-Also the one-off compile time of each. Eager here = the compiled path switched off by raising
-mixing.COMPILED_MIN_ROWS above every batch.
+Also the one-off compile time of each. Eager here = mixing.mix_experts, compiled = mixing.CompiledMix
+(in the learner: its networks' CompiledMix with min_rows above every batch for eager).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from rllib_moore.modules import mixing
+from rllib_moore.modules import FastPaths, mixing
 from timing import timed
 
 SHAPES = {  # name: (rows, k, d)
@@ -28,7 +28,8 @@ SHAPES = {  # name: (rows, k, d)
     "MT7 MTPPO minibatch (k=4, CNN)": (1792, 4, 1024),
     "MT10 MTSAC batch (k=4, MLP)": (1280, 4, 400),
 }
-EAGER_ONLY = 10**12  # COMPILED_MIN_ROWS that no batch reaches
+EAGER_ONLY = 10**12  # a CompiledMix.min_rows that no batch reaches
+COMPILED_MIN_ROWS = FastPaths().compiled_min_rows
 
 
 def kernel_times(rows: int, k: int, d: int, rounds: int, reps: int) -> dict:
@@ -37,17 +38,17 @@ def kernel_times(rows: int, k: int, d: int, rounds: int, reps: int) -> dict:
     w = torch.randn(rows, k)
     grad = torch.randn(rows, d)
 
-    def step():
-        mixing.mix_experts(u, w, orthogonalise=True).backward(grad)
+    mixes = {"eager": mixing.mix_experts, "compiled": mixing.CompiledMix(COMPILED_MIN_ROWS)}
 
-    compile_s = timed(step)  # the first call compiles (or loads Inductor's cache)
+    def step(name):
+        mixes[name](u, w, True).backward(grad)
+
+    compile_s = timed(lambda: step("compiled"))  # the first call compiles (or loads Inductor's cache)
     times = {"eager": [], "compiled": []}
     for _ in range(rounds):
         for name in times:
-            mixing.COMPILED_MIN_ROWS = EAGER_ONLY if name == "eager" else 256
-            step()
-            times[name] += [timed(step) * 1e3 for _ in range(reps)]
-    mixing.COMPILED_MIN_ROWS = 256
+            step(name)
+            times[name] += [timed(lambda: step(name)) * 1e3 for _ in range(reps)]
     eager, compiled = float(np.median(times["eager"])), float(np.median(times["compiled"]))
     return {"eager_ms": eager, "compiled_ms": compiled, "ratio": compiled / eager, "first_call_s": compile_s}
 
@@ -72,13 +73,16 @@ def learner_update_times(rounds: int) -> dict:
             algo.learner_group.update(episodes=episodes, num_epochs=config.num_epochs,
                                       minibatch_size=config.minibatch_size, shuffle_batch_per_epoch=True)
 
+        module = algo.learner_group._learner.module["default_policy"]
+        compiled_mixes = [module.actor._compiled_mix, module.critic._compiled_mix]  # the learner's CompiledMix
+
         first = timed(update)
         times = {"eager": [], "compiled": []}
         for _ in range(rounds):
             for name in times:
-                mixing.COMPILED_MIN_ROWS = EAGER_ONLY if name == "eager" else 256
+                for mix in compiled_mixes:
+                    mix.min_rows = EAGER_ONLY if name == "eager" else COMPILED_MIN_ROWS
                 times[name].append(timed(update))
-        mixing.COMPILED_MIN_ROWS = 256
     finally:
         algo.stop()
         ray.shutdown()

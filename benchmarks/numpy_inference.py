@@ -2,11 +2,13 @@
 
 1. The actor's forward (no autograd, one thread) at the batch sizes of sampling (one row per
    task) and of the evaluation (up to 16 rows per task), MT3 (k = 2) and MT7 (k = 4), the two
-   forms interleaved; these set numpy_network.MAX_ROWS.
-2. An MT3 env runner sampling 2000 vector steps (the tuned example's batch), numpy_inference
+   forms interleaved; these set FastPaths.numpy_max_rows (rllib_moore/modules/fast_paths.py).
+2. What a weight sync costs the numpy actor: a new snapshot and its probe against the torch forward.
+3. An MT3 env runner sampling 2000 vector steps (the tuned example's batch), numpy_inference
    on and off in alternation, in one process.
 
     python benchmarks/numpy_inference.py --out benchmarks/results/numpy_inference.json
+    python benchmarks/numpy_inference.py --only snapshot --out benchmarks/results/numpy_snapshot.json
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from threadpoolctl import threadpool_limits
 
 from rllib_moore.modules.experts import ConvExperts
 from rllib_moore.modules.config import NetworkConfig
-from rllib_moore.modules.network import MooreNetwork
+from rllib_moore.modules.fast_paths import FastPaths, build_network
 from rllib_moore.modules.numpy_network import NumpyNetwork
 from timing import median_time, timed
 
@@ -36,8 +38,8 @@ def forward_times(rounds: int) -> list[dict]:
     rows = []
     torch.manual_seed(0)
     for num_tasks, k in ((3, 2), (7, 4)):
-        net = MooreNetwork(ConvExperts(k, (3, 7, 7)), num_tasks, 7, NetworkConfig(num_experts=k))
-        numpy_net = NumpyNetwork(net)
+        net = build_network(ConvExperts(k, (3, 7, 7)), num_tasks, 7, NetworkConfig(num_experts=k))
+        numpy_net = NumpyNetwork(net, FastPaths())
         for batch in (num_tasks, 4 * num_tasks, 16 * num_tasks, 256):
             x = torch.randint(0, 11, (batch, 3, 7, 7)).float()
             task_id = torch.arange(batch) % num_tasks
@@ -54,6 +56,26 @@ def forward_times(rounds: int) -> list[dict]:
             row["numpy_over_torch"] = row["numpy_us"] / row["torch_us"]
             print(row, flush=True)
             rows.append(row)
+    return rows
+
+
+def snapshot_times(rounds: int) -> list[dict]:
+    """Median us of a new numpy snapshot (at every weight sync): taking it, and its probe."""
+    rows = []
+    torch.manual_seed(0)
+    fast = FastPaths()
+    for num_tasks, k in ((3, 2), (7, 4)):
+        net = build_network(ConvExperts(k, (3, 7, 7)), num_tasks, 7, NetworkConfig(num_experts=k))
+        snapshot = NumpyNetwork(net, fast)
+        times = {"take": [], "probe": []}
+        for _ in range(rounds):
+            times["take"].append(median_us(lambda: NumpyNetwork(net, fast), 50))
+            times["probe"].append(median_us(lambda: snapshot.check(net, fast.numpy_probe_rows, fast.numpy_probe_tolerance), 50))
+        row = {"num_tasks": num_tasks, "k": k, "probe_rows": max(fast.numpy_probe_rows, num_tasks),
+               "take_us": float(np.median(times["take"])), "probe_us": float(np.median(times["probe"])),
+               "probe_difference": snapshot.check(net, fast.numpy_probe_rows, fast.numpy_probe_tolerance)}
+        print(row, flush=True)
+        rows.append(row)
     return rows
 
 
@@ -89,15 +111,19 @@ def sampling_times(rounds: int) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--only", choices=("snapshot",), help="measure only this part")
     parser.add_argument("--out", required=True)
     args = parser.parse_args()
     torch.set_num_threads(1)
     record = {"machine": {"processor": platform.processor() or platform.machine(), "torch": torch.__version__,
                           "numpy": np.__version__}}
     with threadpool_limits(limits=1, user_api="blas"):
-        record["actor_forward"] = forward_times(args.rounds)
-    record["mt3_sampling_2000_vector_steps"] = sampling_times(args.rounds)
-    print(record["mt3_sampling_2000_vector_steps"], flush=True)
+        record["snapshot_at_weight_sync"] = snapshot_times(args.rounds)
+        if args.only is None:
+            record["actor_forward"] = forward_times(args.rounds)
+    if args.only is None:
+        record["mt3_sampling_2000_vector_steps"] = sampling_times(args.rounds)
+        print(record["mt3_sampling_2000_vector_steps"], flush=True)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(record, indent=1))

@@ -10,7 +10,8 @@ from ray.rllib.core.columns import Columns
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
 from rllib_moore.envs import get_task_set
-from rllib_moore.modules import MooreNetwork, MoorePPOTorchRLModule, NetworkConfig
+from rllib_moore.modules import FastMooreNetwork, FastPaths, MooreNetwork, MoorePPOTorchRLModule, NetworkConfig, build_network
+from rllib_moore.modules.config import SINGLE_EXPERT_METHODS
 from rllib_moore.modules.experts import ConvExperts, MLPExperts
 from rllib_moore.modules.heads import MultiHead, SingleHead
 
@@ -177,17 +178,18 @@ def test_representation_is_tanh_of_task_mix(minigrid_space):
     ("moore", 0, True), ("moore", 2, True), ("moe", 0, True), ("moore", 0, False),
 ])
 def test_compiled_mixing_matches_eager(minigrid_space, vector_space, method, first_expert, image):
-    """From COMPILED_MIN_ROWS rows on, the compiled Gram-Schmidt + mix + tanh gives the eager values
+    """From compiled_min_rows rows on, the compiled Gram-Schmidt + mix + tanh gives the eager values
     and gradients (conv and MLP experts, the first_expert order, MOE's mix without Gram-Schmidt)."""
     from rllib_moore.modules import mixing
 
-    n = mixing.COMPILED_MIN_ROWS + 5
+    n = FastPaths().compiled_min_rows + 5
     space, batch = (minigrid_space, image_batch(n)) if image else (vector_space, vector_batch(n))
     x, tid = batch["obs"]["obs"], batch["obs"]["task_id"]
     out, grads = {}, {}
     for compiled in (True, False):
         net = build(space, method=method, num_experts=K, first_expert=first_expert, compiled_mixing=compiled).actor
-        v = net.representation(x, tid)
+        assert (net._compiled_mix is not None) is compiled
+        v = net._mix(net.expert_outputs(x), tid)  # the fast network's mix
         v.square().sum().backward()
         out[compiled] = v.detach()
         grads[compiled] = [p.grad for p in net.experts.parameters()] + [net.task_encoder.weight.grad]
@@ -234,7 +236,7 @@ def test_multi_head_gradient_only_from_own_task(minigrid_space, method, task):
     assert all(p.grad is None for p in module.actor.parameters())
 
 
-@pytest.mark.parametrize("path", ["forward_grouped", "forward_all_heads"])  # CPU / accelerator forms
+@pytest.mark.parametrize("path", ["forward_grouped", "forward"])  # the fast path on the CPU / the plain form
 @pytest.mark.parametrize("hidden", [8, None])
 def test_multi_head_routes_samples_in_order(path, hidden):
     torch.manual_seed(0)
@@ -272,30 +274,31 @@ def test_multi_head_forms_give_the_same_gradients():
     v = torch.randn(12, 6)
     tid = torch.tensor([2, 0, 2, 2, 0, 0, 2, 0, 2, 0, 0, 2])  # task 1 has no sample
     grads = {}
-    for path in ("forward_grouped", "forward_all_heads"):
+    for path in ("forward_grouped", "forward"):
         head.zero_grad(set_to_none=True)
         x = v.clone().requires_grad_()
         (getattr(head, path)(x, tid) ** 2).sum().backward()
         grads[path] = [x.grad] + [p.grad if p.grad is not None else torch.zeros_like(p) for p in head.parameters()]
-    for grouped, batched in zip(grads["forward_grouped"], grads["forward_all_heads"]):
+    for grouped, batched in zip(grads["forward_grouped"], grads["forward"]):
         torch.testing.assert_close(grouped, batched)
     assert not any(p.grad[1].any() for p in head.parameters())  # the unused head: zero gradient
 
 
 def test_conv_experts_agree_across_convolution_backends():
     """A few rows run PyTorch's own convolution, many rows oneDNN's: the same values and gradients."""
-    from rllib_moore.modules.experts import NATIVE_CONV_MAX_ROWS
+    from rllib_moore.modules.fast_paths import ConvPaths
 
+    few_rows = FastPaths().native_conv_max_rows
     torch.manual_seed(0)
     experts = ConvExperts(2, (3, 7, 7))
-    obs = torch.randint(0, 6, (NATIVE_CONV_MAX_ROWS + 8, 3, 7, 7)).float()
-    few = obs[:NATIVE_CONV_MAX_ROWS]
-    experts(few).square().sum().backward()
+    obs = torch.randint(0, 6, (few_rows + 8, 3, 7, 7)).float()
+    few = obs[:few_rows]
+    ConvPaths(FastPaths())(experts, few).square().sum().backward()  # the fast path: PyTorch's kernel
     few_grads = [p.grad.clone() for p in experts.parameters()]
     experts.zero_grad()
-    many = experts(obs)  # [20, 2, 1024]; only its first rows reach the loss
-    many[:NATIVE_CONV_MAX_ROWS].square().sum().backward()
-    torch.testing.assert_close(experts(few), many[:NATIVE_CONV_MAX_ROWS], rtol=1e-5, atol=1e-5)
+    many = experts(obs)  # [20, 2, 1024], the plain forward; only its first rows reach the loss
+    many[:few_rows].square().sum().backward()
+    torch.testing.assert_close(experts.forward_native_conv(few), many[:few_rows], rtol=1e-5, atol=1e-5)
     for few_grad, p in zip(few_grads, experts.parameters()):
         torch.testing.assert_close(few_grad, p.grad, rtol=1e-4, atol=1e-4)
     assert torch.backends.mkldnn.enabled  # the backend switch does not leak out
@@ -322,17 +325,19 @@ def minigrid_batch() -> tuple[torch.Tensor, torch.Tensor]:
 
 def test_conv_experts_on_distinct_windows_equal_the_dense_convolution(minigrid_batch):
     """Many MiniGrid rows run the CNN once per distinct 4x4 window: the dense values and gradients."""
-    from rllib_moore.modules.experts import DISTINCT_WINDOWS_MIN_ROWS, distinct_windows
+    from rllib_moore.modules.experts import distinct_windows
+    from rllib_moore.modules.fast_paths import ConvPaths
 
+    fast = FastPaths()
     minigrid_views = minigrid_batch[0]
-    assert len(minigrid_views) >= DISTINCT_WINDOWS_MIN_ROWS
-    windows, index = distinct_windows(minigrid_views)  # the path is taken: the views repeat their windows
+    assert len(minigrid_views) >= fast.distinct_windows_min_rows
+    windows, index = distinct_windows(minigrid_views, fast.distinct_windows_max_fraction)  # the views repeat their windows
     assert windows.shape[1:] == (3, 4, 4) and index.shape == (400 * 16,) and len(windows) < 400 * 16 / 5
     torch.manual_seed(0)
     experts = ConvExperts(2, (3, 7, 7))
     weights = torch.randn(400, 2, 1024)
     outputs, grads = {}, {}
-    for name, forward in (("windows", experts), ("dense", lambda x: experts._flatten(experts.net(x)))):
+    for name, forward in (("windows", lambda x: ConvPaths(fast)(experts, x)), ("dense", experts)):
         experts.zero_grad()
         outputs[name] = forward(minigrid_views)
         (outputs[name] * weights).sum().backward()
@@ -356,7 +361,7 @@ def test_distinct_rows_is_exact_or_none():
     with_nan[7, 2] = float("nan")
     assert distinct_rows(with_nan) is None
     assert distinct_rows(torch.rand(500, 4), max_fraction=0.2) is None
-    assert distinct_windows(torch.zeros(4, 3, 7, 7, dtype=torch.float64)) is None  # float32 only
+    assert distinct_windows(torch.zeros(4, 3, 7, 7, dtype=torch.float64), 1.0) is None  # float32 only
 
 
 def test_distinct_inputs_off(minigrid_space):
@@ -364,24 +369,24 @@ def test_distinct_inputs_off(minigrid_space):
     for flag in (True, False):
         module = build(minigrid_space, distinct_inputs=flag)
         for net in (module.actor, module.critic):
-            assert net.cfg.distinct_inputs is flag and net.experts.distinct_windows is flag
+            assert net.fast.distinct_rows is flag and net.fast.distinct_windows is flag
 
 
 @pytest.mark.parametrize("method", METHODS)
 def test_network_on_distinct_rows_equals_every_row(minigrid_batch, method):
     """Repeated (view, task) rows are computed once: the values and gradients of computing every row."""
     from rllib_moore.modules.distinct import distinct_inputs
-    from rllib_moore.modules.network import DISTINCT_ROWS_MAX_FRACTION, DISTINCT_ROWS_MIN_ROWS
 
+    fast = FastPaths()
     views, tasks = minigrid_batch
-    assert len(views) >= DISTINCT_ROWS_MIN_ROWS
-    distinct_views, distinct_tasks, index = distinct_inputs(views, tasks, DISTINCT_ROWS_MAX_FRACTION)
+    assert len(views) >= fast.distinct_rows_min_rows
+    distinct_views, distinct_tasks, index = distinct_inputs(views, tasks, fast.distinct_rows_max_fraction)
     assert len(distinct_views) < len(views) and torch.equal(distinct_tasks[index], tasks)
     torch.manual_seed(0)
-    net = MooreNetwork(ConvExperts(2, (3, 7, 7)), 3, NUM_ACTIONS, NetworkConfig(method=method, num_experts=2))
+    net = build_network(ConvExperts(2, (3, 7, 7)), 3, NUM_ACTIONS, NetworkConfig(method=method, num_experts=2))
     weights = torch.randn(len(views), NUM_ACTIONS)
     outputs, grads = {}, {}
-    for name, forward in (("distinct", net), ("every", net._forward)):
+    for name, forward in (("distinct", net), ("every", net._forward_rows)):
         net.zero_grad()
         outputs[name] = forward(views, tasks)
         (outputs[name] * weights).sum().backward()
@@ -392,9 +397,9 @@ def test_network_on_distinct_rows_equals_every_row(minigrid_batch, method):
 
 
 def test_network_sorts_rows_by_task_without_changing_values_or_gradients():
-    """MooreNetwork sorts an unsorted batch by task for its heads; each row still gets its own result."""
+    """The fast network sorts an unsorted batch by task for its heads; each row still gets its own result."""
     torch.manual_seed(0)
-    net = MooreNetwork(MLPExperts(2, 5, hidden=(16,)), 3, 2, NetworkConfig(method="moore", num_experts=2, head_hidden=8))
+    net = build_network(MLPExperts(2, 5, hidden=(16,)), 3, 2, NetworkConfig(method="moore", num_experts=2, head_hidden=8))
     x = torch.randn(10, 5)
     tid = torch.tensor([2, 0, 1, 2, 0, 0, 1, 2, 2, 0])
     out = net(x, tid)
@@ -407,6 +412,82 @@ def test_network_sorts_rows_by_task_without_changing_values_or_gradients():
     torch.testing.assert_close(out, rows)
     for batch_grad, p in zip(batch_grads, net.parameters()):
         torch.testing.assert_close(batch_grad, p.grad)
+
+
+def _plain_and_fast(make_experts, method: str, heads: str, fast: FastPaths, num_tasks: int = 3, out_dim: int = NUM_ACTIONS):
+    """A MooreNetwork and a FastMooreNetwork with the same initial weights."""
+    cfg = NetworkConfig(method=method, num_experts=3, heads=heads, first_expert=1 if method == "moore" else 0)
+    torch.manual_seed(0)
+    plain = MooreNetwork(make_experts(cfg.k), num_tasks, out_dim, cfg)
+    torch.manual_seed(0)
+    return plain, FastMooreNetwork(make_experts(cfg.k), num_tasks, out_dim, cfg, fast)
+
+
+def _values_and_grads(net, x, task_id):
+    net.zero_grad(set_to_none=True)
+    out = net(x, task_id)
+    (out * torch.randn(out.shape, generator=torch.Generator().manual_seed(1))).sum().backward()
+    return out.detach(), [p.grad for p in net.parameters()]
+
+
+@pytest.mark.parametrize("heads", HEADS)
+@pytest.mark.parametrize("method", ["moore", "moe", SINGLE_EXPERT_METHODS[0]])
+def test_fast_network_without_fast_paths_is_the_plain_network_bit_for_bit(minigrid_batch, method, heads):
+    """The seam adds nothing of its own: with every path off, the plain forward's bits (values and
+    gradients), on a batch where every path would apply; and the same parameters (state_dict keys)."""
+    plain, fast = _plain_and_fast(lambda k: ConvExperts(k, (3, 7, 7)), method, heads, FastPaths.none())
+    assert list(plain.state_dict()) == list(fast.state_dict())
+    views, tasks = minigrid_batch
+    for rows in (3, 400):
+        (plain_out, plain_grads), (fast_out, fast_grads) = (_values_and_grads(n, views[:rows], tasks[:rows]) for n in (plain, fast))
+        assert torch.equal(plain_out, fast_out)
+        assert all(torch.equal(a, b) for a, b in zip(plain_grads, fast_grads))
+
+
+@pytest.mark.parametrize("heads", HEADS)
+@pytest.mark.parametrize("method", ["moore", "moe", SINGLE_EXPERT_METHODS[0]])
+def test_fast_network_is_the_plain_network(minigrid_batch, method, heads):
+    """Every CPU fast path at once (distinct rows and windows, the task sort, grouped heads, the
+    compiled mix; PyTorch's convolution for few rows): the plain forward's values and gradients."""
+    plain, fast = _plain_and_fast(lambda k: ConvExperts(k, (3, 7, 7)), method, heads, FastPaths())
+    fast.load_state_dict(plain.state_dict())  # a plain network's checkpoint loads into the fast one
+    views, tasks = minigrid_batch
+    for rows in (3, 400):
+        (plain_out, plain_grads), (fast_out, fast_grads) = (_values_and_grads(n, views[:rows], tasks[:rows]) for n in (plain, fast))
+        torch.testing.assert_close(fast_out, plain_out, rtol=1e-5, atol=1e-5)
+        for fast_grad, plain_grad in zip(fast_grads, plain_grads):
+            torch.testing.assert_close(fast_grad, plain_grad, rtol=1e-4, atol=1e-5 * float(plain_grad.abs().max()))
+
+
+def test_fast_network_with_mlp_experts_is_the_plain_network():
+    """MLP experts (MTSAC's): the compiled mix and grouped heads, the plain values and gradients."""
+    plain, fast = _plain_and_fast(lambda k: MLPExperts(k, 12, hidden=(32, 32)), "moore", "multi", FastPaths(), num_tasks=5, out_dim=4)
+    x = torch.randn(300, 12, generator=torch.Generator().manual_seed(0))
+    task_id = torch.randint(0, 5, (300,), generator=torch.Generator().manual_seed(0))
+    (plain_out, plain_grads), (fast_out, fast_grads) = (_values_and_grads(n, x, task_id) for n in (plain, fast))
+    torch.testing.assert_close(fast_out, plain_out, rtol=1e-5, atol=1e-5)
+    for fast_grad, plain_grad in zip(fast_grads, plain_grads):
+        torch.testing.assert_close(fast_grad, plain_grad, rtol=1e-4, atol=1e-5 * float(plain_grad.abs().max()))
+
+
+def test_network_config_switches_choose_the_fast_paths(minigrid_space):
+    """model_config's switches reach FastPaths, chosen once when the module is built."""
+    module = build(minigrid_space, compiled_mixing=False, numpy_inference=False, distinct_inputs=False)
+    for net in (module.actor, module.critic):
+        assert isinstance(net, FastMooreNetwork) and net._compiled_mix is None and not net._distinct_rows
+        assert net.fast == FastPaths(distinct_rows=False, distinct_windows=False, compiled_mixing=False, numpy_inference=False)
+    assert module.numpy_actor(3) is None
+    assert build(minigrid_space).actor.fast == FastPaths()
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_fast_network_on_an_accelerator_is_the_plain_network_bit_for_bit(minigrid_batch):
+    plain, fast = _plain_and_fast(lambda k: ConvExperts(k, (3, 7, 7)), "moore", "multi", FastPaths())
+    plain, fast = plain.cuda(), fast.cuda()
+    views, tasks = (t.cuda() for t in minigrid_batch)
+    (plain_out, plain_grads), (fast_out, fast_grads) = (_values_and_grads(n, views, tasks) for n in (plain, fast))
+    assert torch.equal(plain_out, fast_out)
+    assert all(torch.equal(a, b) for a, b in zip(plain_grads, fast_grads))
 
 
 def test_single_head_shared_and_task_conditioned(minigrid_space):

@@ -1,6 +1,9 @@
-"""The env runners' numpy forward (modules/numpy_network.py): the torch forward's values, fresh weights."""
+"""The env runners' numpy forward (modules/numpy_network.py): the torch forward's values, fresh weights,
+and a snapshot that drifts from the torch forward caught when it is taken."""
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -9,7 +12,9 @@ from ray.rllib.core.columns import Columns
 
 from rllib_moore.algorithms import MTPPOConfig
 from rllib_moore.envs import OBS, TASK_ID
-from rllib_moore.modules.numpy_network import MAX_ROWS, numpy_forward
+from rllib_moore.modules import FastPaths, NetworkConfig, build_network
+from rllib_moore.modules.experts import ConvExperts
+from rllib_moore.modules.numpy_network import NumpyNetwork
 from test_modules import build, image_batch, minigrid_space, vector_space  # noqa: F401  (fixtures)
 
 
@@ -56,10 +61,47 @@ def test_numpy_forward_follows_weight_syncs(minigrid_space):
 
 def test_torch_forward_serves_where_numpy_does_not(minigrid_space, vector_space):
     """Larger batches, vector observations (MLP experts), and numpy_inference: false."""
-    assert build(minigrid_space).numpy_actor(MAX_ROWS + 1) is None
+    assert build(minigrid_space).numpy_actor(FastPaths().numpy_max_rows + 1) is None
     assert build(vector_space).numpy_actor(3) is None
     assert build(minigrid_space, numpy_inference=False).numpy_actor(3) is None
-    assert numpy_forward(build(minigrid_space).actor, 3) is not None
+    assert build(minigrid_space).actor.numpy_forward(3) is not None
+
+
+@pytest.mark.parametrize("drift", ["head_bias", "conv_weight", "task_weight"])
+def test_a_snapshot_that_drifts_from_the_torch_forward_is_caught(minigrid_space, drift):
+    """A weight changed in the numpy copy only: the probe batch's outputs differ, a one-line error says
+    by how much, the tolerance and the fix."""
+    actor = build(minigrid_space, method="moore", num_experts=2).actor
+    fast = actor.fast
+    snapshot = NumpyNetwork(actor, fast)
+    assert snapshot.check(actor, fast.numpy_probe_rows, fast.numpy_probe_tolerance) < 1e-5  # agrees as taken
+    if drift == "head_bias":
+        snapshot.head_biases[-1][2] += 0.01  # task 2's output bias (the probe has every task)
+    elif drift == "conv_weight":
+        snapshot.conv_weights[0][:, 3] += 0.05  # output channel 3 of the first convolution
+    else:
+        snapshot.task_weights[1, 0] += 0.01  # w_c of task 1
+    with pytest.raises(RuntimeError, match=r"^the numpy actor's outputs differ from the torch forward's by \S+ on a "
+                       r"probe batch \(tolerance \S+\); set model_config.numpy_inference: false") as error:
+        snapshot.check(actor, fast.numpy_probe_rows, fast.numpy_probe_tolerance)
+    assert "\n" not in str(error.value)
+
+
+def test_every_new_snapshot_is_checked(minigrid_space):
+    """numpy_forward runs the probe whenever it takes a snapshot: at the first call and after a weight sync."""
+    torch.manual_seed(0)
+    cfg = NetworkConfig(num_experts=2)
+    never_within = replace(FastPaths(), numpy_probe_tolerance=-1.0)  # no difference passes this
+    with pytest.raises(RuntimeError, match="numpy_inference: false"):
+        build_network(ConvExperts(2, (3, 7, 7)), 3, 7, cfg, never_within).numpy_forward(3)
+    actor = build_network(ConvExperts(2, (3, 7, 7)), 3, 7, cfg)
+    snapshot = actor.numpy_forward(3)
+    assert actor.numpy_forward(3) is snapshot  # no write: the same snapshot, not probed again
+    with torch.no_grad():
+        actor.head.biases[0].add_(1.0)  # a weight sync writes the parameters in place
+    object.__setattr__(actor, "fast", never_within)  # the next snapshot's probe cannot pass
+    with pytest.raises(RuntimeError, match="numpy_inference: false"):
+        actor.numpy_forward(3)
 
 
 @pytest.mark.usefixtures("ray_local")

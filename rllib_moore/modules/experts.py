@@ -17,15 +17,17 @@ class ConvExperts(nn.Module):
     The first layer is one Conv(3 -> 16k) (all experts read the same image); the next two
     use groups=k, so expert e only sees its own channels. Same init as k separate CNNs.
     The last layer is linear: MOORE applies tanh after mixing the experts.
+    Two CPU forms compute the same outputs faster (chosen by modules/fast_paths.py):
+    forward_native_conv (few rows) and forward_on_distinct_windows (many rows).
     """
 
-    inputs_repeat = True  # symbolic grid views do: MooreNetwork computes each distinct row once
+    inputs_repeat = True  # symbolic grid views do: the fast network computes each distinct row once
 
-    def __init__(self, num_experts: int, obs_shape: tuple[int, int, int], distinct_windows: bool = True):
+    def __init__(self, num_experts: int, obs_shape: tuple[int, int, int]):
         super().__init__()
         k, (c, h, w) = num_experts, obs_shape
         self.num_experts = k
-        self.distinct_windows = distinct_windows  # large CPU batches: the CNN once per distinct 4x4 window
+        self.obs_shape = tuple(obs_shape)
         self.net = nn.Sequential(
             nn.Conv2d(c, 16 * k, 2),
             nn.ReLU(),
@@ -36,24 +38,26 @@ class ConvExperts(nn.Module):
         self.out_dim = 64 * (h - 3) * (w - 3)  # 1024 for the 7x7 view
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        """obs [B, 3, 7, 7] -> expert outputs [B, k, 1024]."""
-        if obs.device.type == "cpu":
-            if obs.shape[0] <= NATIVE_CONV_MAX_ROWS:
-                with _native_convolution():
-                    return self._flatten(self.net(obs))
-            if self.distinct_windows and obs.shape[0] >= DISTINCT_WINDOWS_MIN_ROWS:
-                found = distinct_windows(obs)
-                if found is not None:
-                    return self._forward_on_windows(obs.shape, *found)
-        return self._flatten(self.net(obs))
-
-    def _flatten(self, h: torch.Tensor) -> torch.Tensor:
-        """[B, 64k, H-3, W-3] -> [B, k, 64 (H-3) (W-3)], each expert's features in (channel, y, x) order."""
+        """obs [B, 3, 7, 7] -> expert outputs [B, k, 1024], each expert's features in (channel, y, x) order."""
+        h = self.net(obs)  # [B, 64k, H-3, W-3]
         return h.reshape(h.shape[0], self.num_experts, self.out_dim)
 
-    def _forward_on_windows(self, shape: torch.Size, windows: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
-        """The same output, the CNN run once per distinct window: windows [U, C, 4, 4], index [B P] -> [B, k, 64 P]."""
-        b, _, h, w = shape
+    def forward_native_conv(self, obs: torch.Tensor) -> torch.Tensor:
+        """forward with PyTorch's own CPU convolution kernels instead of oneDNN's.
+
+        oneDNN's CPU convolution has a fixed cost of ~0.2 ms a call: for the env runners' few rows
+        PyTorch's own kernel is 1.5-2x faster (benchmarks/conv_backends.py)."""
+        with _native_convolution():
+            return self.forward(obs)
+
+    def forward_on_distinct_windows(self, obs: torch.Tensor, max_fraction: float) -> torch.Tensor | None:
+        """forward with the CNN run once per distinct 4x4 window, or None where more than
+        max_fraction of the windows are distinct (then forward is faster)."""
+        found = distinct_windows(obs, max_fraction)
+        if found is None:
+            return None
+        windows, index = found  # [U, C, 4, 4], [B P]
+        b, _, h, w = obs.shape
         out = self.net(windows).reshape(len(windows), -1)  # [U, 64k]: the CNN's output at a window's position
         out = out.index_select(0, index)  # [B P, 64k], P = (H-3)(W-3) positions, row-major
         out = out.view(b, h - 3, w - 3, self.num_experts, 64).permute(0, 3, 4, 1, 2)  # [B, k, 64, H-3, W-3]
@@ -64,15 +68,12 @@ class ConvExperts(nn.Module):
 # MiniGrid's symbolic views repeat their windows: a learner minibatch of MT3's (768 views,
 # 12288 windows) holds ~630 distinct ones, a train batch of 6000 views ~700. Running the CNN
 # once per distinct window (a [U, C, 4, 4] batch) and gathering gives the same outputs; the
-# backward of the gather adds the gradients of equal windows. Forward + backward at 768 rows:
-# 50 -> 21 ms (benchmarks/distinct_windows.py). Below ~200 rows, or when more than a fifth of the
-# windows are distinct (images that do not repeat), the dense convolution is faster.
+# backward of the gather adds the gradients of equal windows (the batch sizes and the fraction
+# from which this pays: FastPaths in modules/fast_paths.py).
 WINDOW = 4
-DISTINCT_WINDOWS_MIN_ROWS = 192
-DISTINCT_WINDOWS_MAX_FRACTION = 0.2
 
 
-def distinct_windows(obs: torch.Tensor, max_fraction: float = DISTINCT_WINDOWS_MAX_FRACTION):
+def distinct_windows(obs: torch.Tensor, max_fraction: float):
     """obs [B, C, H, W] float32 -> (distinct windows [U, C, 4, 4], index [B P] into them), or None.
 
     None where more than max_fraction of the B P windows are distinct, or obs is not float32.
@@ -85,12 +86,6 @@ def distinct_windows(obs: torch.Tensor, max_fraction: float = DISTINCT_WINDOWS_M
         return None
     rows, index = found
     return rows.view(-1, c, WINDOW, WINDOW), index
-
-
-# oneDNN's CPU convolution has a fixed cost of ~0.2 ms a call: for the env runners' few rows
-# (one per task) PyTorch's own kernel is 1.5-2x faster. From 16 rows on, PyTorch's kernel takes
-# another path and is 2-3x slower than oneDNN (benchmarks/conv_backends.py, k = 2 and 4).
-NATIVE_CONV_MAX_ROWS = 12
 
 
 @contextmanager

@@ -17,24 +17,17 @@ def is_grouped(task_id: torch.Tensor) -> bool:
     return bool((task_id[1:] >= task_id[:-1]).all())
 
 
-# On the CPU, a batch whose rows x heads are at most this many runs every head on every row (two
-# batched matmuls, which read each head's weights once, as grouping does) instead of grouping its
-# rows by task: MT3's env-runner forward, 3 rows x 3 heads, saves ~135 us a step; at 7 x 7 (MT7)
-# grouping is faster (benchmarks/heads.py).
-ALL_HEADS_MAX_ROWS_X_HEADS = 16
-
-
 class MultiHead(nn.Module):
     """One output function per task, chosen by each sample's task id.
 
     The T output functions are stored stacked: per layer a [T, in, out] weight and a [T, 1, out]
     bias (initialised as T separate PyTorch MLPs, in the same order). Two forms compute the same:
-    - grouped: samples grouped by task (one argsort), each group through its task's layers, the
-      results put back in order. benchmarks/heads.py measures it faster on the CPU at training
-      batch sizes, because the other form computes every head for every sample. Grouping needs
-      the group sizes on the host, though, a device sync on an accelerator.
-    - all heads: every head on every sample as batched matmuls, then each sample's own output;
-      no host sync. On accelerators, and on the CPU for the env runners' few rows.
+    - forward: every head on every sample as batched matmuls, then each sample's own output; no
+      host sync. The plain form: on accelerators, and on the CPU for the env runners' few rows.
+    - forward_grouped: samples grouped by task (one argsort), each group through its task's layers,
+      the results put back in order. benchmarks/heads.py measures it faster on the CPU at training
+      batch sizes, because forward computes every head for every sample. Grouping needs the group
+      sizes on the host, though, a device sync on an accelerator. modules/fast_paths.py picks it.
     """
 
     def __init__(self, num_tasks: int, in_dim: int, out_dim: int, hidden: int | None = 128):
@@ -49,18 +42,8 @@ class MultiHead(nn.Module):
         self.num_tasks = num_tasks
         self.out_dim = out_dim
 
-    def groups_by_task(self, v: torch.Tensor) -> bool:
-        """Whether forward groups the samples by task (CPU batches of more than a few rows)."""
-        return v.device.type == "cpu" and v.shape[0] * self.num_tasks > ALL_HEADS_MAX_ROWS_X_HEADS
-
     def forward(self, v: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
-        """v [B, d], task_id [B] -> [B, out]."""
-        if not self.groups_by_task(v):
-            return self.forward_all_heads(v, task_id)
-        return self.forward_grouped(v, task_id)
-
-    def forward_all_heads(self, v: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
-        """Every head on every sample as batched matmuls, then each sample's own: no host sync."""
+        """f_c(v): v [B, d], task_id [B] -> [B, out]; every head on every sample, then each sample's own."""
         x = v.expand(self.num_tasks, *v.shape)  # [T, B, d]
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
             x = torch.baddbmm(b, torch.tanh(x) if i else x, w)  # [T, B, out]
@@ -80,7 +63,7 @@ class MultiHead(nn.Module):
         # backward is one stack per parameter, not T zero-filled copies).
         weights = list(zip(*(w.unbind(0) for w in self.weights)))
         biases = list(zip(*(b.unbind(0) for b in self.biases)))
-        grouped = is_grouped(task_id)  # e.g. the SAC replay's batches, or sorted by MooreNetwork
+        grouped = is_grouped(task_id)  # e.g. the SAC replay's batches, or sorted by the fast network
         order = None if grouped else torch.argsort(task_id, stable=True)
         groups = torch.split(v if grouped else v[order], counts)
         outs = torch.cat([_layers(g, weights[t], biases[t]) for t, (g, n) in enumerate(zip(groups, counts)) if n])

@@ -1,14 +1,15 @@
-"""MOORE's mix of the expert outputs, v_c = tanh(sum_i w_c,i v_i), fused for the learner's batches.
+"""MOORE's mix of the expert outputs, v_c = tanh(sum_i w_c,i v_i), and its fused form for large batches.
 
 Eager, Gram-Schmidt + the weighted sum + tanh are some 20 elementwise passes over [B, k, d]
-tensors, forward and backward: memory traffic, not arithmetic. On the CPU, for batches of at least
-COMPILED_MIN_ROWS rows (the learner's minibatches, GAE's forward over the train batch),
-torch.compile (Inductor) fuses them into a few C++ loops, forward and backward alike, with the
-same arithmetic (benchmarks/mixing.py, mixing.json: 768 rows, k = 2, d = 1024: 16.2 -> 7.1 ms
-forward + backward; 1792 rows, k = 4: 116 -> 31 ms; MTSAC's [1280, 4, 400]: 27.6 -> 9.5 ms). Smaller batches (the env runners' and the evaluation's
-few rows) stay eager: a compiled call costs more there than it fuses. Compiling takes ~10 s
-once per process (one graph for every batch size, one more without autograd). Where Inductor
-cannot build its kernels (no C++ compiler), a warning says so and the eager code runs.
+tensors, forward and backward: memory traffic, not arithmetic. On the CPU, for the learner's
+batches (the learner's minibatches, GAE's forward over the train batch), torch.compile (Inductor)
+fuses mix_experts into a few C++ loops, forward and backward alike, with the same arithmetic
+(benchmarks/mixing.py, mixing.json: 768 rows, k = 2, d = 1024: 16.2 -> 7.1 ms forward + backward;
+1792 rows, k = 4: 116 -> 31 ms; MTSAC's [1280, 4, 400]: 27.6 -> 9.5 ms). Smaller batches (the env
+runners' and the evaluation's few rows) stay eager: a compiled call costs more there than it fuses
+(the threshold: FastPaths.compiled_min_rows, modules/fast_paths.py). Compiling takes ~10 s once per
+process (one graph for every batch size, one more without autograd). Where Inductor cannot build
+its kernels (no C++ compiler), a warning says so and the eager code runs.
 """
 
 from __future__ import annotations
@@ -21,25 +22,30 @@ from rllib_moore.modules.gram_schmidt import gram_schmidt
 
 logger = logging.getLogger(__name__)
 
-COMPILED_MIN_ROWS = 256  # batches from this size on use the compiled kernels (CPU only)
 
-
-def mix_experts_eager(u: torch.Tensor, w: torch.Tensor, orthogonalise: bool) -> torch.Tensor:
+def mix_experts(u: torch.Tensor, w: torch.Tensor, orthogonalise: bool) -> torch.Tensor:
     """tanh(sum_i w_i v_i), v = GS(u) for MOORE or u for MOE: u [B, k, d], w [B, k] -> [B, d]."""
-    v = gram_schmidt(u) if orthogonalise else u
-    return torch.tanh((w.unsqueeze(-1) * v).sum(1))
+    v = gram_schmidt(u) if orthogonalise else u  # [B, k, d]
+    return torch.tanh((w.unsqueeze(-1) * v).sum(1))  # [B, d]
 
 
-_compiled_mix = None  # torch.compile(mix_experts_eager), made at its first use
+_compiled_mix = None  # torch.compile(mix_experts), made at its first use
 _compile_failed = False  # set when Inductor could not build its kernels in this process
 
 
-def mix_experts(u: torch.Tensor, w: torch.Tensor, orthogonalise: bool, allow_compiled: bool = True) -> torch.Tensor:
-    """mix_experts_eager, compiled for CPU batches of COMPILED_MIN_ROWS rows or more."""
-    global _compiled_mix, _compile_failed
-    if allow_compiled and not _compile_failed and u.device.type == "cpu" and u.shape[0] >= COMPILED_MIN_ROWS:
+class CompiledMix:
+    """mix_experts, run compiled for batches of min_rows rows or more (CPU tensors), eagerly below."""
+
+    def __init__(self, min_rows: int):
+        self.min_rows = min_rows
+
+    def __call__(self, u: torch.Tensor, w: torch.Tensor, orthogonalise: bool) -> torch.Tensor:
+        """u [B, k, d], w [B, k] -> [B, d], mix_experts' values."""
+        global _compiled_mix, _compile_failed
+        if u.shape[0] < self.min_rows or _compile_failed:
+            return mix_experts(u, w, orthogonalise)
         if _compiled_mix is None:
-            _compiled_mix = torch.compile(mix_experts_eager, dynamic=True)
+            _compiled_mix = torch.compile(mix_experts, dynamic=True)
         try:
             return _compiled_mix(u, w, orthogonalise)
         except torch._dynamo.exc.BackendCompilerFailed as error:
@@ -49,4 +55,4 @@ def mix_experts(u: torch.Tensor, w: torch.Tensor, orthogonalise: bool, allow_com
                 "slower. Install a C++ compiler (g++) for the fast path, or set "
                 "model_config.compiled_mixing: false to skip the attempt.", str(error).splitlines()[0],
             )
-    return mix_experts_eager(u, w, orthogonalise)
+        return mix_experts(u, w, orthogonalise)

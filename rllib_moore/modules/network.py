@@ -1,7 +1,10 @@
-"""The MOORE network: experts -> Gram-Schmidt -> task-weighted mix -> tanh -> output head.
+"""The MOORE network as the paper writes it: pi(s, c) = f_c(tanh(GS(h(s))^T w_c)).
 
-MOE is the same network without Gram-Schmidt; MTPPO / MTSAC use one expert and no task
-encoder. Actor and critic (PPO and SAC alike) are each one MooreNetwork.
+h: the k experts; GS: Gram-Schmidt (MOORE only, from expert `first_expert`); w_c: task c's weights
+from the task encoder; f_c: task c's output function (or one shared head). MOE is the same network
+without Gram-Schmidt; the single-expert methods have one expert and no task encoder. Actor and
+critic (PPO and SAC alike) are each one network. This module is the math and nothing else; the CPU
+fast paths that compute the same values faster are in modules/fast_paths.py.
 """
 
 from __future__ import annotations
@@ -10,20 +13,13 @@ import torch
 from torch import nn
 
 from rllib_moore.modules.config import SINGLE_EXPERT_METHODS, NetworkConfig, check_num_experts
-from rllib_moore.modules.distinct import distinct_inputs
 from rllib_moore.modules.gram_schmidt import gram_schmidt
-from rllib_moore.modules.heads import MultiHead, SingleHead, is_grouped
+from rllib_moore.modules.heads import MultiHead, SingleHead
 from rllib_moore.modules.mixing import mix_experts
-
-# From this many CPU rows on, a network whose experts' inputs repeat (ConvExperts on MiniGrid's
-# views) runs once per distinct (observation, task) row, if at most 3/4 of them are distinct
-# (modules/distinct.py): a learner minibatch of MT3 holds ~1/3 distinct rows early in training.
-DISTINCT_ROWS_MIN_ROWS = 64
-DISTINCT_ROWS_MAX_FRACTION = 0.75
 
 
 class MooreNetwork(nn.Module):
-    """pi(s, c) = f_theta(tanh(GS(h_phi(s))^T w_c)); also the critic, with out_dim 1."""
+    """pi(s, c) = f_c(tanh(GS(h(s))^T w_c)); also the critic, with out_dim 1."""
 
     def __init__(self, experts: nn.Module, num_tasks: int, out_dim: int, cfg: NetworkConfig):
         super().__init__()
@@ -33,65 +29,58 @@ class MooreNetwork(nn.Module):
         self.experts = experts
         self.orthogonalise = cfg.method == "moore"
         self.task_encoder = None
-        if cfg.method not in SINGLE_EXPERT_METHODS:
-            self.task_encoder = nn.Linear(num_tasks, cfg.k, bias=False)  # one-hot -> w_c
+        if cfg.method not in SINGLE_EXPERT_METHODS:  # one-hot task id -> w_c
+            self.task_encoder = nn.Linear(num_tasks, cfg.k, bias=False)
             if cfg.task_encoder_init == "xavier":
                 nn.init.xavier_uniform_(self.task_encoder.weight)
+        # Gram-Schmidt's order: u_f first (first_expert), then the others; None: 0, 1, ..., k-1.
+        f, k = cfg.first_expert, cfg.k
+        self.gs_order = [f, *range(f), *range(f + 1, k)] if self.orthogonalise and f else None
         head_cls = MultiHead if cfg.heads == "multi" else SingleHead
         self.head = head_cls(num_tasks, experts.out_dim, out_dim, cfg.head_hidden)
 
-    def expert_outputs(self, x: torch.Tensor, task_id: torch.Tensor | None = None) -> torch.Tensor:
-        """U_s, the experts' outputs: [B, k, d] (task_id only for task_id_in_input)."""
+    def forward(self, x: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
+        """x [B, ...], task_id [B] -> [B, out_dim]."""
+        u = self.expert_outputs(x, task_id)  # [B, k, d]: h(s)
+        v = self.mix(u, task_id)  # [B, d]: tanh(GS(h(s))^T w_c)
+        return self.head(v, task_id)  # [B, out_dim]: f_c(v)
+
+    def expert_inputs(self, x: torch.Tensor, task_id: torch.Tensor | None) -> torch.Tensor:
+        """The experts' input: x, with the one-hot task id appended for task_id_in_input."""
         if self.cfg.task_id_in_input:
-            x = torch.cat([x, nn.functional.one_hot(task_id, self.num_tasks).to(x.dtype)], dim=-1)
-        return self.experts(x)
+            return torch.cat([x, nn.functional.one_hot(task_id, self.num_tasks).to(x.dtype)], dim=-1)
+        return x
 
-    def gram_schmidt_order(self) -> list[int]:
-        """The order Gram-Schmidt takes the experts in: u_f first (first_expert), then the others."""
-        f, k = self.cfg.first_expert, self.cfg.k
-        return [f, *range(f), *range(f + 1, k)]
-
-    def expert_representations(self, x: torch.Tensor, task_id: torch.Tensor | None = None) -> torch.Tensor:
-        """U_s, orthonormalised for MOORE: [B, k, d], each expert at its own position."""
-        u = self.expert_outputs(x, task_id)
-        if not self.orthogonalise:
-            return u
-        if self.cfg.first_expert:
-            order = self.gram_schmidt_order()
-            return gram_schmidt(u[:, order])[:, torch.tensor(order).argsort()]
-        return gram_schmidt(u)
+    def expert_outputs(self, x: torch.Tensor, task_id: torch.Tensor | None = None) -> torch.Tensor:
+        """U_s = h(s), the experts' outputs: [B, k, d] (task_id only for task_id_in_input)."""
+        return self.experts(self.expert_inputs(x, task_id))
 
     def task_weights(self, task_id: torch.Tensor) -> torch.Tensor:
         """w_c of each sample's task: [B, k] (= one_hot(task_id) @ W^T)."""
         return self.task_encoder.weight.t()[task_id]
 
-    def representation(self, x: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
-        """v_c = tanh(V_s^T w_c): [B, d]."""
-        u = self.expert_outputs(x, task_id)  # [B, k, d]
+    def mix(self, u: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
+        """v_c = tanh(GS(U_s)^T w_c): u [B, k, d] -> [B, d]; one expert: tanh(u_1)."""
         if self.task_encoder is None:
-            return torch.tanh(u[:, 0])
-        w = self.task_weights(task_id)  # [B, k]
-        if self.orthogonalise and self.cfg.first_expert:  # GS in its order; the weights follow their experts
-            order = self.gram_schmidt_order()
-            u, w = u[:, order], w[:, order]
-        return mix_experts(u, w, self.orthogonalise, allow_compiled=self.cfg.compiled_mixing)
+            return torch.tanh(u[:, 0])  # [B, d]
+        u, w = self.in_gram_schmidt_order(u, self.task_weights(task_id))  # [B, k, d], [B, k]: w_c
+        return mix_experts(u, w, self.orthogonalise)  # [B, d]
 
-    def forward(self, x: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
-        """[B, ...], [B] -> [B, out_dim]."""
-        repeats = self.cfg.distinct_inputs and getattr(self.experts, "inputs_repeat", False)
-        if repeats and x.device.type == "cpu" and len(x) >= DISTINCT_ROWS_MIN_ROWS:
-            found = distinct_inputs(x, task_id, DISTINCT_ROWS_MAX_FRACTION)
-            if found is not None:  # each distinct (observation, task) row once: [U, out], gathered to [B, out]
-                x_distinct, task_distinct, index = found
-                return self._forward(x_distinct, task_distinct).index_select(0, index)
-        return self._forward(x, task_id)
+    def in_gram_schmidt_order(self, u: torch.Tensor, w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The experts [B, k, d] and their weights [B, k] in Gram-Schmidt's order (u_f first)."""
+        if self.gs_order is None:
+            return u, w
+        return u[:, self.gs_order], w[:, self.gs_order]
 
-    def _forward(self, x: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
-        """forward, every row computed."""
-        if isinstance(self.head, MultiHead) and self.head.groups_by_task(x) and not is_grouped(task_id):
-            # Rows sorted by task at the input, so each head reads a contiguous slice: the sort's
-            # backward then runs on the [B, out] outputs, not on the [B, d] representations.
-            order = torch.argsort(task_id, stable=True)
-            out = self.head(self.representation(x[order], task_id[order]), task_id[order])
-            return out[torch.argsort(order)]
-        return self.head(self.representation(x, task_id), task_id)
+    def expert_representations(self, x: torch.Tensor, task_id: torch.Tensor | None = None) -> torch.Tensor:
+        """GS(U_s) for MOORE (U_s for MOE): [B, k, d], each expert at its own position."""
+        u = self.expert_outputs(x, task_id)  # [B, k, d]
+        if not self.orthogonalise:
+            return u
+        if self.gs_order is None:
+            return gram_schmidt(u)
+        return gram_schmidt(u[:, self.gs_order])[:, torch.tensor(self.gs_order).argsort()]
+
+    def representation(self, x: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
+        """v_c = tanh(GS(h(s))^T w_c): [B, d], the heads' input."""
+        return self.mix(self.expert_outputs(x, task_id), task_id)

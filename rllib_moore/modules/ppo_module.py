@@ -15,15 +15,15 @@ from ray.rllib.utils.annotations import override
 from rllib_moore.envs.multitask import OBS, TASK_ID
 from rllib_moore.modules.experts import ConvExperts, MLPExperts
 from rllib_moore.modules.config import NetworkConfig, check_num_experts
-from rllib_moore.modules.network import MooreNetwork
-from rllib_moore.modules.numpy_network import NumpyNetwork, numpy_forward
+from rllib_moore.modules.fast_paths import build_network
+from rllib_moore.modules.numpy_network import NumpyNetwork
 from rllib_moore.modules.transfer import load_frozen_experts
 
 
-def build_experts(obs_space: gym.spaces.Box, k: int, distinct_inputs: bool = True) -> torch.nn.Module:
+def build_experts(obs_space: gym.spaces.Box, k: int) -> torch.nn.Module:
     """The paper's CNN for image observations [C, H, W], its MLP for vectors."""
     if len(obs_space.shape) == 3:
-        return ConvExperts(k, obs_space.shape, distinct_windows=distinct_inputs)
+        return ConvExperts(k, obs_space.shape)
     if len(obs_space.shape) == 1:
         return MLPExperts(k, obs_space.shape[0])
     raise ValueError(f"observation shape {obs_space.shape} is not supported; use [C, H, W] images or flat vectors")
@@ -47,11 +47,9 @@ class MoorePPOTorchRLModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
         cfg = NetworkConfig.from_model_config(self.model_config)
         check_num_experts(cfg, build_experts(obs_space, 1).out_dim)
         self.num_tasks = num_tasks
-        self.actor = MooreNetwork(
-            build_experts(obs_space, cfg.k, cfg.distinct_inputs), num_tasks, self.action_space.n, cfg
-        )
+        self.actor = build_network(build_experts(obs_space, cfg.k), num_tasks, self.action_space.n, cfg)
         if not self.inference_only:
-            self.critic = MooreNetwork(build_experts(obs_space, cfg.k, cfg.distinct_inputs), num_tasks, 1, cfg)
+            self.critic = build_network(build_experts(obs_space, cfg.k), num_tasks, 1, cfg)
             if cfg.transfer_from:  # env runners get the frozen experts with the weights they sync
                 load_frozen_experts(self, cfg.transfer_from)
 
@@ -62,7 +60,7 @@ class MoorePPOTorchRLModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
     def numpy_actor(self, rows: int) -> NumpyNetwork | None:
         """The actor's forward in numpy for a batch of `rows` (env runners, evaluation), or None
         where _forward_exploration serves (modules/numpy_network.py)."""
-        return numpy_forward(self.actor, rows)
+        return self.actor.numpy_forward(rows)
 
     def compute_values(self, batch: dict[str, Any], embeddings: Any = None) -> torch.Tensor:
         """V(s, c): [B]."""

@@ -22,6 +22,7 @@ from torch.func import functional_call
 from rllib_moore.envs.multitask import OBS, TASK_ID
 from rllib_moore.modules.experts import MLPExperts
 from rllib_moore.modules.config import NetworkConfig
+from rllib_moore.modules.fast_paths import build_network
 from rllib_moore.modules.network import MooreNetwork
 from rllib_moore.modules.ppo_module import check_multitask_space
 
@@ -66,7 +67,7 @@ class MooreSACTorchRLModule(TorchRLModule, QNetAPI, TargetNetworkAPI, InferenceO
 
     def _network(self, cfg: NetworkConfig, in_dim: int, out_dim: int) -> MooreNetwork:
         extra = self.num_tasks if cfg.task_id_in_input else 0
-        return MooreNetwork(MLPExperts(cfg.k, in_dim + extra), self.num_tasks, out_dim, cfg)
+        return build_network(MLPExperts(cfg.k, in_dim + extra), self.num_tasks, out_dim, cfg)
 
     # -- acting -------------------------------------------------------------------------------
 
