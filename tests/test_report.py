@@ -197,7 +197,7 @@ def test_single_task_runs_are_grouped_by_their_task():
     trials = [trial(s, [t]) for s in (0, 1) for t in ("MiniGrid-LavaGapS7-v0", "MiniGrid-MemoryS11-v0")]
     groups = group_trials(trials + [trial(0, None)])
     assert list(groups) == ["minigrid/MT7", "minigrid/MT7 [LavaGapS7]", "minigrid/MT7 [MemoryS11]"]
-    assert [len(g["mtppo/multi"]) for g in groups.values()] == [1, 2, 2]
+    assert [len(g["single_expert/multi"]) for g in groups.values()] == [1, 2, 2]
 
 
 def test_a_run_that_has_not_reached_a_mark_is_left_out_of_its_cell():

@@ -52,10 +52,11 @@ class Trial:
 
 def method_label(config: dict) -> str:
     """'moore/multi', plus '+pcgrad' and '+cos' when the config turns them on."""
-    from rllib_moore.modules.config import NetworkConfig
+    from rllib_moore.modules.config import METHOD_ALIASES, NetworkConfig
 
     model = config.get("model_config") or {}
-    label = f"{model.get('method', NetworkConfig.method)}/{model.get('heads', NetworkConfig.heads)}"
+    method = model.get("method", NetworkConfig.method)
+    label = f"{METHOD_ALIASES.get(method, method)}/{model.get('heads', NetworkConfig.heads)}"  # old runs' 'mtppo' too
     if config.get("pcgrad"):
         label += "+pcgrad"
     if (config.get("cosine_loss_coeff") or 0) > 0:
