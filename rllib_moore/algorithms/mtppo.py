@@ -1,6 +1,6 @@
 """Multi-task PPO (MTPPO) as the paper ran it on MiniGrid.
 
-What differs from RLlib's PPO, and why (REFERENCE.md, the authors' settings):
+What differs from RLlib's PPO, and why (the authors' settings: docs/authors_settings.md, MiniGrid: MTPPO settings):
 - advantages are normalised per task, not over the whole batch;
 - actor and critic are separate networks with their own Adam; the actor is trained for
   `num_epochs` (8) epochs, the critic for `critic_num_epochs` (1); with `critic_full_batch`
@@ -53,7 +53,7 @@ class MTPPOConfig(MultiTaskConfigMixin, PPOConfig):
 
     def __init__(self, algo_class=None):
         super().__init__(algo_class=algo_class or MTPPO)
-        # Paper / authors' settings (REFERENCE.md).
+        # Paper / authors' settings (docs/authors_settings.md, MiniGrid: MTPPO settings).
         self.lr = 1e-3
         self.gamma = 0.99
         self.lambda_ = 0.95
