@@ -1,499 +1,95 @@
-"""Multi-task PPO (MTPPO) as the paper ran it on MiniGrid.
-
-What differs from RLlib's PPO, and why (the authors' settings: docs/authors_settings.md, MiniGrid: MTPPO settings):
-- advantages are normalised per task, not over the whole batch;
-- actor and critic are separate networks with their own Adam; the actor is trained for
-  `num_epochs` (8) epochs, the critic for `critic_num_epochs` (1); with `critic_full_batch`
-  (default, the authors': MushroomRL's batch_size=0) the critic takes one Adam step per epoch, on
-  the gradient of the whole batch, accumulated over the actor's minibatches;
-- plain MSE critic loss (no value clipping), no KL penalty;
-- every iteration samples `steps_per_task` vector steps, one env step per task each, and
-  minibatches hold `minibatch_size_per_task` x n_tasks samples;
-- evaluation: `eval_episodes_per_task` episodes per task, stochastic policy,
-  undiscounted return (rllib_moore/algorithms/evaluation.py).
-
-Baselines, off by default: `pcgrad` (PCGrad on the per-task losses, rllib_moore/algorithms/pcgrad.py)
-and `cosine_loss_coeff` (the paper's appendix cosine-similarity regulariser, for MOE).
-"""
+"""The network settings of `model_config`: the method, the experts, the heads, the fast paths."""
 
 from __future__ import annotations
 
-import math
-from typing import Any, Callable
+import logging
+from dataclasses import dataclass, fields, replace
 
-import torch
-from ray.rllib.algorithms.ppo import PPO, PPOConfig
-from ray.rllib.algorithms.ppo.torch.ppo_torch_learner import PPOTorchLearner
-from ray.rllib.connectors.connector_v2 import ConnectorV2
-from ray.rllib.core.columns import Columns
-from ray.rllib.core.rl_module.apis import ValueFunctionAPI
-from ray.rllib.core.rl_module.rl_module import RLModuleSpec
-from ray.rllib.evaluation.postprocessing import Postprocessing
-from ray.rllib.utils.annotations import override
-from ray.rllib.utils.numpy import convert_to_numpy
-from ray.rllib.utils.postprocessing.value_predictions import compute_value_targets
+from rllib_moore.rules import BOOL, NONE, STRING, Rule, SettingError, check_settings, choice, integer
 
-from rllib_moore.algorithms.checks import check_config
-from rllib_moore.algorithms.common import MultiTaskConfigMixin, balance_envs, set_multitask_defaults
-from rllib_moore.algorithms.distributed import (
-    average_over_learners, broadcast_from_first_learner, max_over_learners, num_learner_processes, sum_over_learners,
-)
-from rllib_moore.algorithms.guards import NonFiniteUpdateGuard
-from rllib_moore.algorithms.pcgrad import pcgrad_mean
-from rllib_moore.envs.multitask import OBS, TASK_ID, task_set_of
-from rllib_moore.modules.network import MooreNetwork
-from rllib_moore.modules.ppo_module import MoorePPOTorchRLModule
+METHODS = ("moore", "moe", "single_expert")
+SINGLE_EXPERT_METHODS = ("single_expert",)  # one expert, no task encoder: the MTPPO / MTSAC baselines
+# Earlier names of the one-expert network (they named the algorithm too): still read, with a warning.
+METHOD_ALIASES = {"mtppo": "single_expert", "mtsac": "single_expert"}
+HEAD_KINDS = ("multi", "single")
+
+logger = logging.getLogger(__name__)
 
 
-PCGRAD_RNG = "pcgrad_rng"  # learner state key of PCGrad's projection-order generator
+@dataclass(frozen=True)
+class NetworkConfig:
+    """What the YAML's `config.model_config` sets for the actor and the critic alike."""
 
-
-class MTPPOConfig(MultiTaskConfigMixin, PPOConfig):
-    """PPOConfig with the paper's MiniGrid settings as defaults."""
-
-    def __init__(self, algo_class=None):
-        super().__init__(algo_class=algo_class or MTPPO)
-        # Paper / authors' settings (docs/authors_settings.md, MiniGrid: MTPPO settings).
-        self.lr = 1e-3
-        self.gamma = 0.99
-        self.lambda_ = 0.95
-        self.clip_param = 0.2
-        self.entropy_coeff = 0.01
-        self.num_epochs = 8
-        self.use_kl_loss = False
-        self.kl_coeff = 0.0
-        self.vf_clip_param = math.inf
-        self.vf_loss_coeff = 1.0
-        self.grad_clip = None
-        # Multi-task settings.
-        self.steps_per_task = 2000  # vector steps per iteration; each steps every task once
-        self.minibatch_size_per_task = 256
-        self.critic_lr = 1e-3
-        self.critic_num_epochs = 1
-        self.critic_full_batch = True  # one critic step per epoch on the whole batch's gradient
-        self.eval_episodes_per_task = 16
-        self.pcgrad = False  # PCGrad: per-task gradients, conflicting ones projected (Yu et al. 2020)
-        self.cosine_loss_coeff = 0.0  # weight of the mean |cosine| between expert outputs (0: off)
-        set_multitask_defaults(self)
-        self.rl_module_spec = RLModuleSpec(module_class=MoorePPOTorchRLModule)
-        self.shuffle_batch_per_epoch = True
-
-    @override(PPOConfig)
-    def get_default_learner_class(self):
-        return MTPPOTorchLearner
-
-    def multitask(
-        self,
-        *,
-        steps_per_task: int | None = None,
-        minibatch_size_per_task: int | None = None,
-        critic_lr: float | None = None,
-        critic_num_epochs: int | None = None,
-        critic_full_batch: bool | None = None,
-        eval_episodes_per_task: int | None = None,
-        pcgrad: bool | None = None,
-        cosine_loss_coeff: float | None = None,
-    ) -> "MTPPOConfig":
-        """Sets the multi-task settings (None keeps the current value)."""
-        for name, value in dict(locals()).items():
-            if name != "self" and value is not None:
-                setattr(self, name, value)
-        return self
-
-    @override(PPOConfig)
-    def validate(self) -> None:
-        check_config(self)  # every setting's type and range, model_config and env_config
-        # Derive the batch sizes from the task count: equal samples per task.
-        if self.env is not None and not self.in_evaluation:
-            n = balance_envs(self)
-            runners, learners = max(1, self.num_env_runners), max(1, self.num_learners)
-            for name, rows in (("train batch", self.steps_per_task * n), ("minibatch", self.minibatch_size_per_task * n)):
-                if rows % learners:
-                    raise ValueError(
-                        f"the {name} of {rows} rows cannot be split into equal shares for num_learners="
-                        f"{self.num_learners}; use a num_learners that divides {rows}")
-            # An iteration trains on a full batch, also while an env runner restarts.
-            self.min_sample_timesteps_per_iteration = self.steps_per_task * n
-            self.train_batch_size_per_learner = self.steps_per_task * n // learners
-            self.minibatch_size = self.minibatch_size_per_task * n // learners
-            self.rollout_fragment_length = self.steps_per_task * n // (
-                runners * self.num_envs_per_env_runner
-            ) or 1
-        super().validate()
-
-
-class TaskNormalizedGAE(ConnectorV2):
-    """GAE value targets, and advantages standardised within each task (the authors' MTPPO).
-
-    The value targets are RLlib's (`compute_value_targets`, on the batch with the extra
-    bootstrap timestep of AddOneTsToEpisodesAndTruncate, as RLlib's GeneralAdvantageEstimation
-    uses). RLlib's connector then standardises over the whole batch; this one standardises each
-    task's raw advantages with that task's mean and std over every learner's rows, so several
-    learners compute what one learner does.
-    """
-
-    def __init__(self, input_observation_space=None, input_action_space=None, *, gamma: float, lambda_: float):
-        super().__init__(input_observation_space, input_action_space)
-        self.gamma, self.lambda_ = gamma, lambda_
-
-    def __call__(self, *, rl_module, batch, episodes, **kwargs):
-        for module_id, module_batch in batch.items():
-            module = rl_module[module_id]
-            if not isinstance(module, ValueFunctionAPI):
-                continue
-            with torch.no_grad():
-                values = module.compute_values(module_batch)  # [N], the bootstrap rows included
-            targets = compute_value_targets(
-                values=convert_to_numpy(values),
-                rewards=convert_to_numpy(module_batch[Columns.REWARDS]),
-                terminateds=convert_to_numpy(module_batch[Columns.TERMINATEDS]),
-                truncateds=convert_to_numpy(module_batch[Columns.TRUNCATEDS]),
-                gamma=self.gamma,
-                lambda_=self.lambda_,
-            )
-            targets = torch.as_tensor(targets, dtype=values.dtype, device=values.device)  # [N]
-            task = module_batch[Columns.OBS][TASK_ID].long()
-            module_batch[Postprocessing.ADVANTAGES] = standardize_per_task(
-                targets - values, task, module_batch.get(Columns.LOSS_MASK), module.unwrapped().num_tasks
-            )
-            module_batch[Postprocessing.VALUE_TARGETS] = targets
-        return batch
-
-
-def standardize_per_task(
-    adv: torch.Tensor, task: torch.Tensor, mask: torch.Tensor | None, num_tasks: int
-) -> torch.Tensor:
-    """(adv - mean_t) / max(std_t, 1e-4) with task t's own mean and std (masked rows excluded).
-
-    The statistics are over every learner's rows. A task with fewer than 2 valid rows keeps its
-    advantages. Per-task sums by index_add, so no host sync and no loop over tasks.
-    """
-    weight = torch.ones_like(adv) if mask is None else mask.to(adv.dtype)  # [N], 0 for masked rows
-    count = sum_over_learners(rows_per_task(task, weight, num_tasks))  # [T]
-    mean = sum_over_learners(adv.new_zeros(num_tasks).index_add_(0, task, adv * weight)) / count.clamp_min(1)
-    centred = adv - mean[task]  # [N]
-    var = sum_over_learners(adv.new_zeros(num_tasks).index_add_(0, task, centred.square() * weight))
-    var = var / (count - 1).clamp_min(1)
-    normalised = centred / var.sqrt().clamp_min(1e-4)[task]
-    return torch.where((count >= 2)[task], normalised, adv)
-
-
-def rows_per_task(task: torch.Tensor, weight: torch.Tensor, num_tasks: int) -> torch.Tensor:
-    """The weighted row count of every task, [N] -> [T] (index_add: no host sync)."""
-    return weight.new_zeros(num_tasks).index_add_(0, task, weight)
-
-
-def expert_cosine_similarity(u: torch.Tensor) -> torch.Tensor:
-    """Mean |cos| over the k(k-1)/2 pairs of expert outputs u [B, k, d] -> [B] (0 for k = 1).
-
-    The paper's appendix regulariser E_s[h(s)^T h(s) - I_k], with each expert's output normalised
-    (a "cosine similarity loss"): the diagonal of the Gram matrix is then 1 and cancels I_k, and the
-    k x k matrix is reduced to the mean absolute off-diagonal entry. The absolute value makes 0 the
-    minimum, reached exactly when the outputs are orthogonal (MOORE's hard constraint); a signed sum
-    would reward opposite experts (cos = -1), which are not diverse.
-    """
-    k = u.shape[1]
-    if k < 2:
-        return u.new_zeros(u.shape[0])
-    un = torch.nn.functional.normalize(u, dim=-1, eps=1e-8)  # [B, k, d]
-    gram = un @ un.transpose(1, 2)  # [B, k, k]
-    i, j = torch.triu_indices(k, k, offset=1, device=u.device)  # the pairs i < j
-    return gram[:, i, j].abs().mean(-1)
-
-
-def _expert_cosine_rows(net: MooreNetwork, batch: dict[str, Any]) -> torch.Tensor:
-    """expert_cosine_similarity of one network's expert outputs for every row: [B]."""
-    obs = batch[Columns.OBS]
-    task = obs[TASK_ID].long()
-    return expert_cosine_similarity(net.expert_representations(obs[OBS], task))  # [B]
-
-
-class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
-    """PPO loss with a separate actor/critic optimiser and a critic trained for fewer epochs;
-    optionally PCGrad over the per-task losses and the cosine regulariser.
-
-    Several learners (num_learners > 1) average their gradients themselves, one all_reduce per
-    minibatch, instead of through torch DDP: DDP expects the same parameters to get gradients
-    in every step, but the critic trains only in its first epoch(s), and PCGrad needs each
-    task's gradient summed over the learners before it projects them.
-    """
-
-    @override(PPOTorchLearner)
-    def build(self) -> None:
-        super().build()
-        if self.config.learner_num_threads:
-            torch.set_num_threads(self.config.learner_num_threads)
-        if self._learner_connector is not None:
-            self._learner_connector.remove("GeneralAdvantageEstimation")
-            self._learner_connector.append(TaskNormalizedGAE(gamma=self.config.gamma, lambda_=self.config.lambda_))
-        # PCGrad: each module's per-task losses of the current minibatch, and the projection order's RNG.
-        self._task_losses: dict[str, list[torch.Tensor]] = {}
-        self._task_present: dict[str, torch.Tensor] = {}  # [T] bool: the tasks with rows in the minibatch
-        self._task_rows: dict[str, torch.Tensor] = {}  # [T]: the minibatch's rows of each task, all learners'
-        self._pcgrad_generator = torch.Generator().manual_seed(self.config.seed or 0)
-        self._trained_optimizers: dict[str, list[str]] = {}  # module id -> the optimisers this minibatch trains
-        self._task_names = task_set_of(self.config).task_names  # for the per-task metrics
-        # critic_full_batch: per module, this minibatch's row weight and whether it ends a critic
-        # epoch; the weighted sum of the epoch's critic gradients so far, and of their weights.
-        self._critic_epoch_rows: dict[str, int] = {}
-        self._critic_minibatch: dict[str, tuple[torch.Tensor, bool]] = {}
-        self._critic_grad_sum: dict[str, dict[Any, list]] = {}
-        self._critic_weight_sum: dict[str, torch.Tensor] = {}
-        broadcast_from_first_learner([p for m in self.module.values() for p in m.parameters()])  # replicas start equal
-
-    @override(PPOTorchLearner)
-    def _make_modules_ddp_if_necessary(self) -> None:
-        """No DDP wrapper: compute_gradients averages the gradients over the learners."""
-
-    @override(PPOTorchLearner)
-    def get_state(self, components=None, *, not_components=None, **kwargs) -> dict:
-        """RLlib's learner state plus PCGrad's RNG, so a restored run draws the same projection orders."""
-        state = super().get_state(components, not_components=not_components, **kwargs)
-        if self._check_component(PCGRAD_RNG, components, not_components):
-            state[PCGRAD_RNG] = self._pcgrad_generator.get_state()
-        return state
-
-    @override(PPOTorchLearner)
-    def set_state(self, state: dict) -> None:
-        super().set_state(state)
-        if PCGRAD_RNG in state:
-            self._pcgrad_generator.set_state(state[PCGRAD_RNG])
-
-    @override(PPOTorchLearner)
-    def configure_optimizers_for_module(self, module_id, config=None) -> None:
-        module = self._module[module_id]
-        for name, net, lr in (("actor", module.actor, config.lr), ("critic", module.critic, config.critic_lr)):
-            params = [p for p in net.parameters() if p.requires_grad]
-            if params:  # fused Adam: the non-finite guard skips steps through its found_inf
-                self.register_optimizer(
-                    module_id=module_id, optimizer_name=name, optimizer=torch.optim.Adam(params, fused=True),
-                    params=params, lr_or_lr_schedule=lr,
-                )
-
-    def _make_batch_if_necessary(self, training_data):
-        batch = super()._make_batch_if_necessary(training_data)
-        # Rows the critic still trains on in this update: critic_num_epochs epochs (of the largest
-        # shard, so that all learners train the critic on the same minibatches).
-        self._critic_epoch_rows = {
-            mid: int(max_over_learners(torch.tensor(len(b), device=self._device)))
-            for mid, b in batch.policy_batches.items()
-        }
-        self._critic_rows_left = {mid: self.config.critic_num_epochs * n for mid, n in self._critic_epoch_rows.items()}
-        self._critic_grad_sum, self._critic_weight_sum = {}, {}
-        return batch
-
-    @override(PPOTorchLearner)
-    def compute_loss_for_module(self, *, module_id, config, batch: dict[str, Any], fwd_out) -> torch.Tensor:
-        module = self.module[module_id].unwrapped()
-        mask = batch.get(Columns.LOSS_MASK)
-        mask = torch.ones_like(batch[Columns.REWARDS], dtype=torch.bool) if mask is None else mask.bool()
-
-        rows = mask.sum()
-        # The loss divides by the learners' mean row count: with the gradients averaged over the
-        # learners, that is the gradient of the mean over all their rows (one learner: the mean).
-        rows_per_learner = sum_over_learners(rows.clone()) / num_learner_processes()
-
-        def mean(x: torch.Tensor) -> torch.Tensor:
-            return torch.where(mask, x, 0.0).sum() / rows  # x[mask].mean() without a device sync
-
-        def loss_mean(x: torch.Tensor) -> torch.Tensor:
-            return torch.where(mask, x, 0.0).sum() / rows_per_learner
-
-        # Actor: clipped surrogate + entropy bonus; per row, [B].
-        dist = module.get_train_action_dist_cls().from_logits(fwd_out[Columns.ACTION_DIST_INPUTS])
-        ratio = torch.exp(dist.logp(batch[Columns.ACTIONS]) - batch[Columns.ACTION_LOGP])
-        adv = batch[Postprocessing.ADVANTAGES]
-        surrogate = torch.min(adv * ratio, adv * ratio.clamp(1 - config.clip_param, 1 + config.clip_param))
-        entropy_rows = dist.entropy()
-        entropy_coeff = self.entropy_coeff_schedulers_per_module[module_id].get_current_value()
-        nets = [module.actor]
-        self._trained_optimizers[module_id] = ["actor"]
-
-        # Critic: MSE to the GAE value targets, only during its first critic_num_epochs passes.
-        vf_rows = None
-        rows_left = self._critic_rows_left.get(module_id, 0)
-        if rows_left > 0:
-            epoch_rows = self._critic_epoch_rows.get(module_id, rows_left)
-            rows_after_this_epoch = epoch_rows * ((rows_left - 1) // epoch_rows)
-            self._critic_rows_left[module_id] = rows_left - len(adv)
-            self._critic_minibatch[module_id] = (rows_per_learner, rows_left - len(adv) <= rows_after_this_epoch)
-            vf_rows = (module.compute_values(batch) - batch[Postprocessing.VALUE_TARGETS]) ** 2
-            nets.append(module.critic)
-            self._trained_optimizers[module_id].append("critic")
-            self.metrics.log_value((module_id, "vf_loss"), mean(vf_rows), window=1)
-
-        # The cosine regulariser of every network that trains now (one more pass of its experts).
-        cos_rows = None
-        if config.cosine_loss_coeff:
-            cos_rows = sum(_expert_cosine_rows(net, batch) for net in nets)
-            self.metrics.log_value((module_id, "cosine_loss"), mean(cos_rows), window=1)
-
-        def reduced_loss(reduce: Callable[[torch.Tensor], torch.Tensor]) -> torch.Tensor:
-            """The loss with its per-row terms averaged by `reduce` (over the minibatch or one task)."""
-            loss = -reduce(surrogate) - entropy_coeff * reduce(entropy_rows)
-            if vf_rows is not None:
-                loss = loss + config.vf_loss_coeff * reduce(vf_rows)
-            if cos_rows is not None:
-                loss = loss + config.cosine_loss_coeff * reduce(cos_rows)
-            return loss
-
-        self.metrics.log_dict(
-            {
-                "policy_loss": -mean(surrogate),
-                "entropy": mean(entropy_rows),
-                "mean_clip_fraction": mean(((ratio - 1).abs() > config.clip_param).float()),
-            },
-            key=module_id,
-            window=1,
-        )
-        task = batch[Columns.OBS][TASK_ID].long()
-        task_rows = rows_per_task(task, mask.float(), module.num_tasks).clamp_min(1)  # [T]
-        task_entropy = rows_per_task(task, torch.where(mask, entropy_rows.detach(), 0.0), module.num_tasks) / task_rows
-        self.metrics.log_dict(
-            dict(zip(self._task_names, task_entropy)), key=(module_id, "entropy_per_task"), window=1
-        )
-        if not config.pcgrad:
-            return reduced_loss(loss_mean)
-        # PCGrad: the same loss restricted to each task's rows; compute_gradients combines them.
-        # Every task of the set gets a loss (0, with zero gradient, where a minibatch has none of
-        # its rows), so the split needs no host sync; _task_present says which tasks count.
-        count = sum_over_learners(rows_per_task(task, mask.float(), module.num_tasks))  # [T], all learners' rows
-        learners = num_learner_processes()
-
-        def task_mean(t: int) -> Callable[[torch.Tensor], torch.Tensor]:
-            rows = mask & (task == t)
-            return lambda x: torch.where(rows, x, 0.0).sum() / (count[t].clamp_min(1) / learners)
-
-        self._task_losses[module_id] = [reduced_loss(task_mean(t)) for t in range(module.num_tasks)]
-        self._task_rows[module_id] = count
-        present = self._task_present[module_id] = count > 0
-        return (torch.stack(self._task_losses[module_id]) * present).sum() / present.sum()
-
-    @override(PPOTorchLearner)
-    def compute_gradients(self, loss_per_module, **kwargs):
-        if self._task_losses:
-            grads = self._pcgrad_gradients()
-        else:
-            grads = self._average_over_learners(super().compute_gradients(loss_per_module, **kwargs))
-        # Parameters without gradient this step (the critic after its epochs) are left out.
-        grads = {pid: g for pid, g in grads.items() if g is not None}
-        if self.config.critic_full_batch and not self.config.pcgrad:
-            grads = self._critic_step_once_per_epoch(grads)
-        self._critic_minibatch = {}
-        return self._guard_gradients(loss_per_module, grads)
-
-    def _critic_step_once_per_epoch(self, grads: dict) -> dict:
-        """critic_full_batch without PCGrad: the critic's gradients leave `grads` until the
-        epoch's last minibatch, which hands the optimiser their row-weighted mean."""
-        for module_id, (rows, _) in self._critic_minibatch.items():
-            refs = [ref for name, optim in self.get_optimizers_for_module(module_id) if name == "critic"
-                    for ref in self._optimizer_parameters[optim]]
-            for ref in refs:
-                self._params[ref].grad = None  # the critic's optimiser skips the minibatch unless it ends the epoch
-            held = self._hold_critic_gradients(module_id, {ref: (grads.pop(ref, None),) for ref in refs}, rows[None])
-            if held is not None:
-                grads.update({ref: g[0] for ref, g in held[0].items() if g[0] is not None})
-        return grads
-
-    def _hold_critic_gradients(
-        self, module_id: str, grads: dict[Any, tuple], weights: torch.Tensor
-    ) -> tuple[dict[Any, tuple], torch.Tensor] | None:
-        """Adds this minibatch's critic gradients, G per parameter (one, or one per task for PCGrad),
-        weighted by their rows `weights` [G], to the epoch's sums. At the epoch's last minibatch:
-        ({param ref: its G weighted-mean gradients, None where none reached it}, the [G] summed
-        weights); before it, None.
-
-        The weighted mean of the minibatches' mean gradients is the gradient of the mean over all
-        the epoch's rows: one critic step per epoch, as the authors' full-batch fit takes.
-        """
-        grad_sum = self._critic_grad_sum.setdefault(module_id, {})
-        for ref, of_group in grads.items():
-            sums = grad_sum.setdefault(ref, [None] * len(of_group))
-            for g, grad in enumerate(of_group):
-                if grad is not None:
-                    sums[g] = weights[g] * grad if sums[g] is None else sums[g] + weights[g] * grad
-        self._critic_weight_sum[module_id] = self._critic_weight_sum.get(module_id, 0.0) + weights
-        if not self._critic_minibatch[module_id][1]:
-            return None
-        total = self._critic_weight_sum.pop(module_id)  # [G]
-        means = {
-            ref: tuple(None if s is None else s / total[g].clamp_min(1e-12) for g, s in enumerate(sums))
-            for ref, sums in self._critic_grad_sum.pop(module_id).items()
-        }
-        return means, total
-
-    def _average_over_learners(self, grads: dict) -> dict:
-        """With several learners, the gradients of the networks this minibatch trains, averaged
-        over the learners (zero where a parameter got none here, e.g. the head of a task that
-        this learner's rows lack); with one learner, grads as they are."""
-        if num_learner_processes() == 1:
-            return grads
-        refs = [
-            ref
-            for module_id, trained in self._trained_optimizers.items()
-            for name, optim in self.get_optimizers_for_module(module_id)
-            if name in trained
-            for ref in self._optimizer_parameters[optim]
-        ]
-        local = [grads[ref] if grads.get(ref) is not None else torch.zeros_like(self._params[ref]) for ref in refs]
-        return dict(zip(refs, average_over_learners(local)))
-
-    def _pcgrad_gradients(self) -> dict:
-        """Per optimiser (the actor, the critic): the mean of the PCGrad-projected task gradients."""
-        for optim in self._optimizer_parameters:
-            optim.zero_grad(set_to_none=True)
-        grads = {}
-        for module_id, task_losses in self._task_losses.items():
-            optims = [optim for _, optim in self.get_optimizers_for_module(module_id)]
-            refs = [ref for optim in optims for ref in self._optimizer_parameters[optim]]
-            params = [self._params[ref] for ref in refs]
-            # One backward pass per task over both networks; None where a task's loss does not reach a parameter.
-            per_task = [
-                torch.autograd.grad(loss, params, retain_graph=True, allow_unused=True) for loss in task_losses
-            ]
-            by_ref = dict(zip(refs, zip(*per_task)))  # param ref -> its T task gradients
-            present = self._task_present[module_id]
-            for name, optim in self.get_optimizers_for_module(module_id):
-                if name not in self._trained_optimizers[module_id]:
-                    continue
-                task_grads = {ref: by_ref[ref] for ref in self._optimizer_parameters[optim]}
-                if name == "critic" and self.config.critic_full_batch:
-                    # The projection of the epoch's per-task gradients, as the authors' PCGrad critic.
-                    held = self._hold_critic_gradients(module_id, task_grads, self._task_rows[module_id])
-                    if held is not None:
-                        grads.update(self._pcgrad_network(held[0], held[1] > 0))
-                else:
-                    grads.update(self._pcgrad_network(task_grads, present))
-        self._task_losses, self._task_present, self._task_rows = {}, {}, {}
-        return grads
-
-    def _pcgrad_network(self, task_grads: dict[Any, tuple], present: torch.Tensor) -> dict[Any, torch.Tensor]:
-        """{param ref: its T task gradients} of one network -> {param ref: gradient}; {} if no task reaches it.
-
-        With several learners every parameter counts as reached (the learners must agree on the
-        flattened layout), and the task gradients are averaged over the learners before PCGrad.
-        """
-        if num_learner_processes() > 1:
-            reached = task_grads
-        else:
-            reached = {ref: g for ref, g in task_grads.items() if any(t is not None for t in g)}
-        if not reached:
-            return {}
-        params = [self._params[ref] for ref in reached]
-        flat = torch.stack([  # [T, P], the network's parameters flattened
-            torch.cat([(g if g is not None else torch.zeros_like(p)).flatten() for p, g in zip(params, of_task)])
-            for of_task in zip(*reached.values())
-        ])
-        flat = average_over_learners([flat])[0]  # every learner's rows of each task
-        update = pcgrad_mean(flat, self._pcgrad_generator, present)  # [P]
-        chunks = torch.split(update, [p.numel() for p in params])
-        return {ref: chunk.view_as(p) for ref, p, chunk in zip(reached, params, chunks)}
-
-
-class MTPPO(PPO):
-    """PPO with MTPPOConfig's defaults and learner."""
+    method: str = "moore"
+    num_experts: int = 2  # ignored (1) for the single-expert methods
+    heads: str = "multi"
+    head_hidden: int | None = 128  # hidden units of each output function; None: linear head
+    task_encoder_init: str = "default"  # "default" (PyTorch) or "xavier" (MetaWorld)
+    task_id_in_input: bool = False  # concatenate the one-hot task id to a vector input (the paper's MTSAC)
+    first_expert: int = 0  # the expert Gram-Schmidt starts from (the paper's u1/u2/u3 ablation)
+    transfer_from: str | None = None  # a checkpoint whose experts are loaded and frozen (modules/transfer.py)
+    compiled_mixing: bool = True  # fuse Gram-Schmidt + mix + tanh with torch.compile for large CPU batches (modules/mixing.py)
+    numpy_inference: bool = True  # env runners' and evaluation's forward of conv experts in numpy (modules/numpy_network.py)
+    distinct_inputs: bool = True  # repeated views and 4x4 windows computed once on large CPU batches (modules/distinct.py)
 
     @classmethod
-    @override(PPO)
-    def get_default_config(cls) -> MTPPOConfig:
-        return MTPPOConfig()
+    def from_model_config(cls, model_config: dict) -> "NetworkConfig":
+        """The network settings of an RLModule's model_config, checked; keys the algorithm
+        itself adds (RLlib's `twin_q`, `vf_share_layers`) are left to it."""
+        known = {f.name for f in fields(cls)}
+        given = {k: v for k, v in dict(model_config or {}).items() if k in known}
+        check_settings(given, MODEL_CONFIG_RULES, "model_config")
+        cfg = cls(**given)
+        if cfg.method in METHOD_ALIASES:
+            cfg = replace(cfg, method=canonical_method(cfg.method))
+        if not 0 <= cfg.first_expert < cfg.k:
+            raise SettingError(f"model_config.first_expert: {cfg.first_expert!r} is invalid; use an expert index 0..{cfg.k - 1}")
+        return cfg
+
+    @property
+    def k(self) -> int:
+        """The number of experts the network really has."""
+        return 1 if self.method in SINGLE_EXPERT_METHODS else self.num_experts
+
+
+def canonical_method(method: str) -> str:
+    """The method's current name ('mtppo' and 'mtsac' -> 'single_expert', with a deprecation line)."""
+    if method in METHOD_ALIASES:
+        logger.warning("model_config.method '%s' is deprecated; use '%s' (the same network)", method, METHOD_ALIASES[method])
+        return METHOD_ALIASES[method]
+    return method
+
+
+MODEL_CONFIG_RULES: dict[str, Rule] = {
+    "method": Rule(choice(*METHODS).expect, choice(*METHODS, *METHOD_ALIASES).test, METHODS),  # aliases read, not offered
+    "num_experts": integer(1),
+    "heads": choice(*HEAD_KINDS),
+    "head_hidden": integer(1) | NONE,
+    "task_encoder_init": choice("default", "xavier"),
+    "task_id_in_input": BOOL,
+    "first_expert": integer(0),
+    "transfer_from": STRING | NONE,
+    "compiled_mixing": BOOL,
+    "numpy_inference": BOOL,
+    "distinct_inputs": BOOL,
+}
+assert set(MODEL_CONFIG_RULES) == {f.name for f in fields(NetworkConfig)}, "every network setting has its rule"
+
+
+def check_model_config(model_config: dict, place: str = "model_config") -> NetworkConfig:
+    """The user's model_config checked: unknown keys (with a "did you mean"), types, ranges."""
+    if not isinstance(model_config, dict):
+        raise SettingError(f"{place}: {model_config!r} is invalid; use a mapping of network settings ({', '.join(MODEL_CONFIG_RULES)})")
+    check_settings(model_config, MODEL_CONFIG_RULES, place)
+    return NetworkConfig.from_model_config(model_config)
+
+
+def check_num_experts(cfg: NetworkConfig, representation_size: int) -> None:
+    """MOORE needs k <= d: Gram-Schmidt makes at most d orthonormal vectors in R^d."""
+    if cfg.method == "moore" and cfg.k > representation_size:
+        raise SettingError(
+            f"model_config.num_experts: {cfg.k} is larger than the representation size {representation_size}: "
+            f"Gram-Schmidt cannot make more orthonormal vectors than dimensions; "
+            f"use num_experts <= {representation_size}"
+        )
+
