@@ -14,7 +14,7 @@ from ray.rllib.utils.annotations import override
 
 from rllib_moore.envs.multitask import OBS, TASK_ID
 from rllib_moore.modules.experts import ConvExperts, MLPExperts
-from rllib_moore.modules.config import NetworkConfig, check_num_experts
+from rllib_moore.modules.config import NetworkConfig
 from rllib_moore.modules.fast_paths import build_network
 from rllib_moore.modules.numpy_network import NumpyNetwork
 from rllib_moore.modules.transfer import load_frozen_experts
@@ -45,7 +45,6 @@ class MoorePPOTorchRLModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
     def setup(self):
         obs_space, num_tasks = check_multitask_space(self.observation_space)
         cfg = NetworkConfig.from_model_config(self.model_config)
-        check_num_experts(cfg, build_experts(obs_space, 1).out_dim)
         self.num_tasks = num_tasks
         self.actor = build_network(build_experts(obs_space, cfg.k), num_tasks, self.action_space.n, cfg)
         if not self.inference_only:
