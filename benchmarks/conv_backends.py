@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import argparse
 import json
+
+from rllib_moore.provenance import provenance
 from timing import median_time
 
 BATCHES = (3, 7, 12, 16, 48, 768)
@@ -55,6 +57,7 @@ def main() -> None:
     in_worker = {f"k={k}": ray.get(remote.remote(args.repeats, k)) for k in (2, 4)}  # MT3's and MT7's k
     ray.shutdown()
     record = {
+        "provenance": provenance(),
         "torch": torch.__version__,
         "native_conv_max_rows": FastPaths().native_conv_max_rows,
         "ray_worker": in_worker,

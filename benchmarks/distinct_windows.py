@@ -21,6 +21,7 @@ import torch
 from rllib_moore.envs import get_task_set
 from rllib_moore.modules.experts import ConvExperts, distinct_windows
 from rllib_moore.modules.fast_paths import ConvPaths, FastPaths
+from rllib_moore.provenance import provenance
 from timing import median_time
 
 
@@ -75,7 +76,7 @@ def main() -> None:
         row.update({name: float(np.median(t)) for name, t in times.items() if t})
         print(row, flush=True)
         rows_out.append(row)
-    record = {"machine": {"processor": platform.processor() or platform.machine(), "torch": torch.__version__,
+    record = {"provenance": provenance(), "machine": {"processor": platform.processor() or platform.machine(), "torch": torch.__version__,
                           "threads": args.threads}, "k": 2, "batches": rows_out}
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -16,6 +16,8 @@ import subprocess
 import sys
 import time
 
+from rllib_moore.provenance import provenance
+
 SETTINGS = [None, 5, 2, 1]  # envs per task (None: one env per episode, all at once)
 
 
@@ -73,7 +75,7 @@ def main() -> None:
                              capture_output=True, text=True, check=True)
         runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
         print(runs[-1], flush=True)
-    result = {"benchmark": args.benchmark, "episodes_per_task": args.episodes, "cpus": os.cpu_count(), "runs": runs}
+    result = {"provenance": provenance(), "benchmark": args.benchmark, "episodes_per_task": args.episodes, "cpus": os.cpu_count(), "runs": runs}
     with open(args.out, "w") as f:
         json.dump(result, f, indent=2)
 

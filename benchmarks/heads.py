@@ -15,6 +15,7 @@ import torch
 
 from rllib_moore.modules.fast_paths import FastPaths
 from rllib_moore.modules.heads import MultiHead
+from rllib_moore.provenance import provenance
 from timing import median_time
 
 
@@ -46,7 +47,7 @@ def main() -> None:
             rows.append(row)
             print(row, flush=True)
     with open(args.out, "w") as f:
-        json.dump({"threads": args.threads, "all_heads_max_rows_x_heads": FastPaths().all_heads_max_rows_x_heads, "rows": rows}, f, indent=1)
+        json.dump({"provenance": provenance(), "threads": args.threads, "all_heads_max_rows_x_heads": FastPaths().all_heads_max_rows_x_heads, "rows": rows}, f, indent=1)
 
 
 if __name__ == "__main__":

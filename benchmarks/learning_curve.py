@@ -28,8 +28,10 @@ def curve(trial_dir: Path) -> dict:
             "learner": {k: v for k, v in learner.items() if k.endswith(("loss", "_mean", "entropy"))},
         })
     params = json.loads((trial_dir / "params.json").read_text())
+    provenance = trial_dir / "provenance.json"  # the trial's package versions and git commit, per start
     return {"trial": trial_dir.name, "env": params.get("env"), "seed": params.get("seed"),
-            "model_config": params.get("model_config"), "iterations": rows}
+            "model_config": params.get("model_config"),
+            "provenance": json.loads(provenance.read_text()) if provenance.is_file() else None, "iterations": rows}
 
 
 def main() -> None:

@@ -27,6 +27,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from rllib_moore.algorithms import MTSACConfig
 from rllib_moore.algorithms.replay import TaskBalancedReplay
 from rllib_moore.envs.multitask import register_envs, task_set_of
+from rllib_moore.provenance import provenance
 from timing import timed
 
 SCHEDULE_ENV_STEPS = 20_000_000  # MT10: 2M vector steps, 2M updates (docs/authors_settings.md, Meta-World: MTSAC settings)
@@ -110,6 +111,7 @@ def main() -> None:
     mm_rate = mm_flops / statistics.median(mm_times)
     vector_steps = SCHEDULE_ENV_STEPS // n
     results = {
+        "provenance": provenance(),
         "machine": {"platform": platform.platform(), "threads": args.threads,
                     "learner_device": str(learner._device), "torch": torch.__version__},
         "setting": {"task_set": "metaworld/MT10-rand", "method": "moore", "num_experts": args.num_experts,

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from rllib_moore.provenance import provenance
+
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -66,6 +68,7 @@ def main() -> None:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     record = {
+        "provenance": provenance(),
         "experiment": name, "file": args.file, "seed": args.seed, "iterations_planned": iterations,
         "machine": {"cpus": args.num_cpus, "processor": platform.processor() or platform.machine(),
                     "torch": torch.__version__},

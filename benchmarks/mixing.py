@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from rllib_moore.modules import FastPaths, mixing
+from rllib_moore.provenance import provenance
 from timing import timed
 
 SHAPES = {  # name: (rows, k, d)
@@ -98,7 +99,7 @@ def main() -> None:
     parser.add_argument("--out", required=True)
     args = parser.parse_args()
     torch.set_num_threads(2)
-    record = {"machine": {"cpus": 2, "processor": platform.processor() or platform.machine(), "torch": torch.__version__},
+    record = {"provenance": provenance(), "machine": {"cpus": 2, "processor": platform.processor() or platform.machine(), "torch": torch.__version__},
               "kernel_forward_backward": {}, "mt3_learner_update": None}
     for name, shape in SHAPES.items():
         record["kernel_forward_backward"][name] = kernel_times(*shape, rounds=args.rounds, reps=args.reps)

@@ -26,6 +26,7 @@ from rllib_moore.modules.experts import ConvExperts
 from rllib_moore.modules.config import NetworkConfig
 from rllib_moore.modules.fast_paths import FastPaths, build_network
 from rllib_moore.modules.numpy_network import NumpyNetwork
+from rllib_moore.provenance import provenance
 from timing import median_time, timed
 
 
@@ -115,7 +116,7 @@ def main() -> None:
     parser.add_argument("--out", required=True)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    record = {"machine": {"processor": platform.processor() or platform.machine(), "torch": torch.__version__,
+    record = {"provenance": provenance(), "machine": {"processor": platform.processor() or platform.machine(), "torch": torch.__version__,
                           "numpy": np.__version__}}
     with threadpool_limits(limits=1, user_api="blas"):
         record["snapshot_at_weight_sync"] = snapshot_times(args.rounds)

@@ -30,6 +30,8 @@ def trial_dir(record: dict, out: Path) -> Path:
                                            "num_env_steps_sampled": it["eval_env_steps"]}},
         }))
     (path / "result.json").write_text("\n".join(lines) + "\n")
+    if record.get("provenance"):  # as a trial of `rllib train file` records it
+        (path / "provenance.json").write_text(json.dumps([record["provenance"]], indent=1))
     return path
 
 

@@ -22,6 +22,7 @@ import ray
 
 from rllib_moore.algorithms import MTPPOConfig, MTSACConfig
 from rllib_moore.envs import register_envs
+from rllib_moore.provenance import provenance
 from timing import timed
 
 SAC_SMALL = {"learning_starts_per_task": 10, "steps_per_iteration": 20, "eval_episodes_per_task": 1,
@@ -73,7 +74,7 @@ def main() -> None:
     args = parser.parse_args()
     ray.init(address="local", num_cpus=2, include_dashboard=False)
     register_envs()
-    results: dict = {"machine": {"cpus": os.cpu_count()}, "sampling": {}, "learners": {}}
+    results: dict = {"provenance": provenance(), "machine": {"cpus": os.cpu_count()}, "sampling": {}, "learners": {}}
     samplers = {
         "MT10 (MTSAC, k=4)": lambda **kw: sac_config(**kw),
         "MT7 (MTPPO, k=4)": lambda **kw: ppo_config("minigrid/MT7", 4, **kw),

@@ -151,3 +151,12 @@ def test_a_trial_records_its_provenance(tmp_path):
     # The results themselves are unchanged: no provenance columns in progress.csv.
     assert "provenance" not in (trial / "progress.csv").read_text().splitlines()[0]
     assert json.loads((trial / "result.json").read_text().splitlines()[-1])["training_iteration"] == 1
+
+
+def test_every_benchmark_json_records_provenance():
+    """Each benchmarks/*.py that writes a JSON record puts the provenance in it."""
+    writers = [p for p in sorted((ROOT / "benchmarks").glob("*.py"))
+               if re.search(r"json\.dump\(|write_text\(json\.dumps", p.read_text())]
+    assert len(writers) >= 10, writers
+    for path in writers:
+        assert re.search(r"[\"']provenance[\"']", path.read_text()), f"{path.name} writes JSON without provenance"
