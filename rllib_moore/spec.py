@@ -204,6 +204,15 @@ def expand_grid(config: Any, where: str = "config") -> list:
     return [config]
 
 
+def without_transfer_references(variant: dict) -> dict:
+    """The variant without a `transfer_from: {experiment: NAME}`: the base run's checkpoint does not
+    exist before it runs, so each trial resolves it (param_space)."""
+    model_config = variant.get("model_config")
+    if isinstance(model_config, dict) and isinstance(model_config.get("transfer_from"), dict):
+        return {**variant, "model_config": {k: v for k, v in model_config.items() if k != "transfer_from"}}
+    return variant
+
+
 def build_config(run: str, env: str, variant: dict):
     """The validated AlgorithmConfig of one grid variant (SettingError where it cannot train)."""
     from rllib_moore.algorithms.checks import check_not_derived
@@ -211,10 +220,7 @@ def build_config(run: str, env: str, variant: dict):
     config = ALGORITHMS[run].get_default_config()
     variant = {**variant, "env": env}
     check_not_derived(config, variant, "config")
-    model_config = variant.get("model_config")
-    transfer_ref = isinstance(model_config, dict) and isinstance(model_config.get("transfer_from"), dict)
-    if transfer_ref:  # the base run's checkpoint does not exist yet: its trial resolves it (param_space)
-        variant["model_config"] = {k: v for k, v in model_config.items() if k != "transfer_from"}
+    variant = without_transfer_references(variant)
     config.update_from_dict(variant)
     config.environment(env, env_config=variant.get("env_config") or {})
     logging.disable(logging.WARNING)  # RLlib's validate() warns about its API stack
@@ -280,8 +286,9 @@ def check_trials_fit(name: str, spec: dict, *, num_cpus: int, num_gpus: int | No
     option = {"CPU": "--ray-num-cpus", "GPU": "--ray-num-gpus"}
     logging.disable(logging.WARNING)  # RLlib's validate() warns about its API stack
     try:
-        needs = [ALGORITHMS[spec["run"]].default_resource_request(variant).required_resources
-                 for variant in expand_grid(config_with_run_options(spec, local_mode=local_mode, num_gpus=num_gpus))]
+        variants = expand_grid(config_with_run_options(spec, local_mode=local_mode, num_gpus=num_gpus))
+        needs = [ALGORITHMS[spec["run"]].default_resource_request(without_transfer_references(v)).required_resources
+                 for v in variants]
     finally:
         logging.disable(logging.NOTSET)
     for need in needs:
