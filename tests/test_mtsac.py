@@ -17,7 +17,7 @@ from rllib_moore.algorithms.replay import COLUMNS, TaskBalancedReplay
 from rllib_moore.envs import TASK_ID, get_task_set
 from rllib_moore.modules import sac_module as out
 
-SMALL = {"learning_starts_per_task": 10, "steps_per_iteration": 20, "batch_size_per_task": 8,
+SMALL = {"learning_starts_per_task": 10, "actor_warmup_per_task": 10, "steps_per_iteration": 20, "batch_size_per_task": 8,
          "eval_episodes_per_task": 1, "replay_capacity_per_task": 500, "seed": 0}
 
 

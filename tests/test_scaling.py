@@ -24,7 +24,7 @@ from rllib_moore.algorithms import MTPPOConfig, MTSACConfig
 from rllib_moore.algorithms.mtppo import standardize_per_task
 
 pytestmark = pytest.mark.usefixtures("ray_local")
-SAC_SMALL = {"learning_starts_per_task": 10, "steps_per_iteration": 20, "batch_size_per_task": 8,
+SAC_SMALL = {"learning_starts_per_task": 10, "actor_warmup_per_task": 10, "steps_per_iteration": 20, "batch_size_per_task": 8,
              "eval_episodes_per_task": 1, "replay_capacity_per_task": 500, "seed": 0, "evaluation_interval": None}
 
 

@@ -87,6 +87,7 @@ MTSAC_RULES: dict[str, Rule] = {
     "batch_size_per_task": integer(1),
     "replay_capacity_per_task": integer(1),
     "learning_starts_per_task": integer(1),
+    "actor_warmup_per_task": integer(1),
     "steps_per_iteration": integer(1),
     "eval_protocol": choice("paper", "metaworld"),
     "store_replay_in_checkpoints": BOOL,

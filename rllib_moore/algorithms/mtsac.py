@@ -5,7 +5,9 @@ What differs from RLlib's SAC, and why (the authors' settings: docs/authors_sett
   entropy terms use its own task's alpha, and each entry learns only from its task's samples;
 - task-balanced replay (replay.py): one buffer per task, every update draws
   `batch_size_per_task` (128) transitions from each task;
-- learning starts once every task's buffer holds `learning_starts_per_task` (1500) transitions;
+- the critics (and their targets) learn once every task's buffer holds `learning_starts_per_task`
+  (1500) transitions, the actor and the temperatures only from `actor_warmup_per_task` (3000):
+  before, their Adam steps are skipped (weights, moments and step count stay as they are);
 - one gradient update per vector step of all tasks (MT10: 1280 samples per 10 env steps);
 - the actor, critic and alpha losses are summed and back-propagated once: the actor sees the
   critics through detached weights, the critic targets are computed without gradients,
@@ -42,12 +44,16 @@ from rllib_moore.algorithms.checks import check_config
 from rllib_moore.algorithms.common import MultiTaskConfigMixin, balance_envs, set_multitask_defaults
 from rllib_moore.algorithms.guards import NonFiniteUpdateGuard
 from rllib_moore.algorithms.replay import TaskBalancedReplay
-from rllib_moore.envs.multitask import TASK_ID, task_set_of
+from rllib_moore.envs.multitask import TASK_ID, task_set_of, with_trial_seed
 from rllib_moore.modules import sac_module as out
-from rllib_moore.modules.sac_module import MooreSACTorchRLModule
+from rllib_moore.modules.sac_module import INITIAL_ALPHA, MooreSACTorchRLModule
 
 REPLAY_STATE_FILE = "task_balanced_replay.pt"
 TRANSITIONS_PER_TASK = "replay_transitions_per_task"  # result key: transitions each task's buffer received
+# timesteps key of a learner update: the transitions per task at its first minibatch (every
+# minibatch of one update call is on the same side of actor_warmup_per_task).
+FIRST_UPDATE_TRANSITIONS = "transitions_per_task_at_first_update"
+WARMING_UP_OPTIMIZERS = ("actor", "alpha")  # skipped while the transitions per task <= actor_warmup_per_task
 
 
 class MTSACConfig(MultiTaskConfigMixin, SACConfig):
@@ -67,6 +73,7 @@ class MTSACConfig(MultiTaskConfigMixin, SACConfig):
         self.batch_size_per_task = 128
         self.replay_capacity_per_task = 1_000_000
         self.learning_starts_per_task = 1500
+        self.actor_warmup_per_task = 3000  # the actor and alphas learn from here (= learning_starts: together)
         self.steps_per_iteration = 10_000  # vector steps (each steps every task once) per iteration
         self.eval_episodes_per_task = 10
         self.eval_protocol = "paper"  # or "metaworld": metaworld.evaluation, 50 episodes per task
@@ -82,6 +89,12 @@ class MTSACConfig(MultiTaskConfigMixin, SACConfig):
     def get_default_learner_class(self):
         return MTSACTorchLearner
 
+    @property
+    @override(SACConfig)
+    def _model_config_auto_includes(self) -> dict:
+        """RLlib's auto-included settings, and initial_alpha: the module sets log_alpha from it."""
+        return super()._model_config_auto_includes | {INITIAL_ALPHA: self.initial_alpha}
+
     def multitask(
         self,
         *,
@@ -89,6 +102,7 @@ class MTSACConfig(MultiTaskConfigMixin, SACConfig):
         batch_size_per_task: int | None = None,
         replay_capacity_per_task: int | None = None,
         learning_starts_per_task: int | None = None,
+        actor_warmup_per_task: int | None = None,
         eval_episodes_per_task: int | None = None,
         eval_envs_per_task: int | None = None,
         eval_protocol: str | None = None,
@@ -103,6 +117,9 @@ class MTSACConfig(MultiTaskConfigMixin, SACConfig):
     @override(SACConfig)
     def validate(self) -> None:
         check_config(self)  # every setting's type and range, model_config and env_config
+        env_config = with_trial_seed(self.env, dict(self.env_config or {}), self.seed)  # the creator's seed
+        if env_config != (self.env_config or {}):
+            self.env_config = env_config
         if self.env is not None and not self.in_evaluation:
             n = balance_envs(self)
             self.min_sample_timesteps_per_iteration = self.steps_per_iteration * n
@@ -125,6 +142,14 @@ class MTSACTorchLearner(NonFiniteUpdateGuard, TorchLearner):
         if self.config.learner_num_threads:
             torch.set_num_threads(self.config.learner_num_threads)
         super().build()
+
+    @override(TorchLearner)
+    def before_gradient_based_update(self, *, timesteps: dict) -> None:
+        """Whether this update call trains the actor and the alphas (an update without the
+        count, e.g. a learner used on its own, trains them)."""
+        super().before_gradient_based_update(timesteps=timesteps)
+        first = timesteps.get(FIRST_UPDATE_TRANSITIONS)
+        self._actor_warming_up = first is not None and first <= self.config.actor_warmup_per_task
 
     @override(TorchLearner)
     def configure_optimizers_for_module(self, module_id, config=None) -> None:
@@ -179,7 +204,15 @@ class MTSACTorchLearner(NonFiniteUpdateGuard, TorchLearner):
     def compute_gradients(self, loss_per_module, **kwargs):
         grads = super().compute_gradients(loss_per_module, **kwargs)
         grads = {pid: g for pid, g in grads.items() if g is not None}
-        return self._guard_gradients(loss_per_module, grads)
+        grads = self._guard_gradients(loss_per_module, grads)
+        if getattr(self, "_actor_warming_up", False):
+            # The actor's and alphas' gradients exist (every learner's all-reduce needs the same
+            # parameters), but their fused Adam skips the step as it skips a non-finite one.
+            for module_id in self.module.keys():
+                for name, optim in self.get_optimizers_for_module(module_id):
+                    if name in WARMING_UP_OPTIMIZERS:
+                        optim.found_inf = torch.ones_like(optim.found_inf)
+        return grads
 
     @override(TorchLearner)
     def apply_gradients(self, gradients_dict) -> None:
@@ -189,6 +222,15 @@ class MTSACTorchLearner(NonFiniteUpdateGuard, TorchLearner):
             for module_id in self.module.keys():
                 for main, target in self.module[module_id].unwrapped().get_target_network_pairs():
                     torch._foreach_lerp_(list(target.parameters()), list(main.parameters()), tau)
+
+
+def update_segments(first: int, last: int, actor_warmup: int) -> list[tuple[int, int]]:
+    """The updates at first..last transitions per task as (first, count) runs that lie wholly at
+    or below actor_warmup (critics only) or wholly above it (all three losses)."""
+    if last < first:
+        return []
+    split = min(max(actor_warmup + 1, first), last + 1)  # the first update that trains the actor
+    return [(start, end - start) for start, end in ((first, split), (split, last + 1)) if end > start]
 
 
 class MTSAC(SAC):
@@ -225,9 +267,20 @@ class MTSAC(SAC):
         # One update per vector step taken after every task's buffer held learning_starts_per_task.
         before, self._steps_per_task = self._steps_per_task, self._steps_per_task + added // self.replay.num_tasks
         self.metrics.log_value(TRANSITIONS_PER_TASK, self._steps_per_task, window=1)
-        n_updates = self._steps_per_task - max(before, cfg.learning_starts_per_task)
-        if n_updates <= 0:
+        first = max(before, cfg.learning_starts_per_task) + 1  # transitions per task at the first update
+        for start, n_updates in update_segments(first, self._steps_per_task, cfg.actor_warmup_per_task):
+            self._update(start, n_updates)
+        if self._steps_per_task < first:
             return
+        with self.metrics.log_time((TIMERS, SYNCH_WORKER_WEIGHTS_TIMER)):
+            self.env_runner_group.sync_weights(
+                from_worker_or_learner_group=self.learner_group, policies=[DEFAULT_MODULE_ID],
+                inference_only=True,
+            )
+
+    def _update(self, first: int, n_updates: int) -> None:
+        """n_updates learner updates, the first at `first` transitions per task."""
+        cfg = self.config
         # Each learner draws its share of every task's samples; their gradients are averaged
         # (equal shares), which is the gradient of the whole task-balanced batch.
         learners = max(1, cfg.num_learners)
@@ -242,14 +295,10 @@ class MTSAC(SAC):
                 **({"batch": batches[0]} if learners == 1 else {"batches": batches}),
                 minibatch_size=per_task * self.replay.num_tasks, num_epochs=1, shuffle_batch_per_epoch=False,
                 timesteps={NUM_ENV_STEPS_SAMPLED_LIFETIME: self.metrics.peek(
-                    (ENV_RUNNER_RESULTS, NUM_ENV_STEPS_SAMPLED_LIFETIME), default=0)},
+                    (ENV_RUNNER_RESULTS, NUM_ENV_STEPS_SAMPLED_LIFETIME), default=0),
+                    FIRST_UPDATE_TRANSITIONS: first},
             )
         self.metrics.aggregate(learner_results, key=LEARNER_RESULTS)
-        with self.metrics.log_time((TIMERS, SYNCH_WORKER_WEIGHTS_TIMER)):
-            self.env_runner_group.sync_weights(
-                from_worker_or_learner_group=self.learner_group, policies=[DEFAULT_MODULE_ID],
-                inference_only=True,
-            )
 
     # -- checkpoints: the replay buffers travel with the algorithm's state --------------------
 

@@ -1,9 +1,16 @@
-"""Meta-World 3 task sets as the paper ran them: MT10-rand and MT50-rand.
+"""Meta-World 3 task sets in the paper's form: MT10-rand and MT50-rand.
 
 Every reset draws a new goal/object variation of the task (one of its 50), from the env's own
 seeded generator; the horizon is cut at 150 steps as a truncation; `info["success"]` is
-Meta-World's per-step success flag. The variations themselves come from
-`metaworld.MT10(seed=benchmark_seed)` (or MT50), so one seed fixes them all.
+Meta-World's per-step success flag. The 50 variations themselves come from
+`metaworld.MT10(seed)` (or MT50): the trial's seed unless `env_config.benchmark_seed` fixes them
+(envs/multitask.py, variation_seed), so each seed trains on its own variations as each of the
+authors' unseeded runs did.
+
+Not the paper's envs: the paper ran Meta-World's v2 envs (an old Meta-World commit on
+mujoco-py); these are Meta-World 3's v3 envs on the MuJoCo bindings, with the reward of
+`reward_function_version` (v2 by default, the paper's era; v1 the older one). Success rates are
+not directly comparable with the paper's tables (README, Settings of MTSAC).
 """
 
 from __future__ import annotations
@@ -16,6 +23,7 @@ import numpy as np
 HORIZON = 150  # the paper's episode length (Meta-World's own is 500)
 OBS_DIM = 39  # Meta-World 3: hand and object now (18), the same a step before (18), the goal (3)
 BENCHMARKS = ("MT10", "MT50")
+REWARD_FUNCTION_VERSIONS = ("v1", "v2")  # Meta-World 3's rewards of its v3 envs; v2 is its default
 
 
 class RandomVariation(gym.Wrapper):
@@ -66,10 +74,12 @@ def metaworld_benchmark(name: str, seed: int = 0):
     return getattr(metaworld, name)(seed=seed)
 
 
-def make_metaworld_task(benchmark_name: str, seed: int, env_name: str) -> gym.Env:
+def make_metaworld_task(benchmark_name: str, seed: int, env_name: str, reward_function_version: str = "v2") -> gym.Env:
     """One task of a benchmark: random variation per reset, 150-step horizon, float32 obs."""
+    if reward_function_version not in REWARD_FUNCTION_VERSIONS:
+        raise ValueError(f"reward_function_version {reward_function_version!r} is unknown; use one of {', '.join(REWARD_FUNCTION_VERSIONS)}")
     benchmark = metaworld_benchmark(benchmark_name, seed)
-    env = benchmark.train_classes[env_name]()
+    env = benchmark.train_classes[env_name](reward_function_version=reward_function_version)
     variations = [t for t in benchmark.train_tasks if t.env_name == env_name]
     env.set_task(variations[0])  # MT tasks make the goal observable: fixes the observation space
     env = RandomVariation(env, variations)

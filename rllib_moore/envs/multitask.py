@@ -13,7 +13,7 @@ from typing import Callable
 import gymnasium as gym
 
 from rllib_moore.envs.task_sets import MINIGRID_TASK_SETS, MINIGRID_TRANSFER, short_task_name
-from rllib_moore.rules import STRING, Rule, SettingError, check_settings, integer, list_of, unknown_name_message
+from rllib_moore.rules import STRING, Rule, SettingError, check_settings, choice, integer, list_of, unknown_name_message
 
 OBS = "obs"
 TASK_ID = "task_id"
@@ -82,37 +82,68 @@ def _minigrid_task_set(name: str, task_ids: list[str]) -> TaskSet:
     return TaskSet(name, tuple(task_ids), make_minigrid_task)
 
 
-def _metaworld_task_set(name: str, benchmark_name: str, seed: int) -> TaskSet:
+def _metaworld_task_set(name: str, benchmark_name: str, seed: int, reward_function_version: str) -> TaskSet:
     from rllib_moore.envs.metaworld import OBS_DIM, benchmark_env_names, make_metaworld_task
 
-    return TaskSet(name, benchmark_env_names(benchmark_name), lambda t: make_metaworld_task(benchmark_name, seed, t),
-                   obs_shape=(OBS_DIM,))
+    return TaskSet(name, benchmark_env_names(benchmark_name),
+                   lambda t: make_metaworld_task(benchmark_name, seed, t, reward_function_version), obs_shape=(OBS_DIM,))
 
 
-# Registered task sets: env name -> builder(seed). The seed fixes Meta-World's variations.
-TASK_SET_BUILDERS: dict[str, Callable[[int], TaskSet]] = {
+# Registered task sets: env name -> builder(env settings). Meta-World reads its variations' seed
+# and reward version (METAWORLD_DEFAULTS); MiniGrid reads none.
+TASK_SET_BUILDERS: dict[str, Callable[..., TaskSet]] = {
     **{
-        f"minigrid/{name}": (lambda seed, name=name, ids=ids: _minigrid_task_set(f"minigrid/{name}", ids))
+        f"minigrid/{name}": (lambda name=name, ids=ids, **_: _minigrid_task_set(f"minigrid/{name}", ids))
         for name, ids in MINIGRID_TASK_SETS.items()
     },
     # The transfer setting's novel tasks: minigrid/MT5-novel (new in MT5 vs MT3), minigrid/MT7-novel.
     **{
-        f"minigrid/{target}-novel": (lambda seed, target=target, ids=ids: _minigrid_task_set(f"minigrid/{target}-novel", ids))
+        f"minigrid/{target}-novel": (lambda target=target, ids=ids, **_: _minigrid_task_set(f"minigrid/{target}-novel", ids))
         for target, ids in MINIGRID_TRANSFER.values()
     },
     **{
-        f"metaworld/{name}-rand": (lambda seed, name=name: _metaworld_task_set(f"metaworld/{name}-rand", name, seed))
+        f"metaworld/{name}-rand": (lambda name=name, seed=0, reward_function_version="v2":
+                                   _metaworld_task_set(f"metaworld/{name}-rand", name, seed, reward_function_version))
         for name in ("MT10", "MT50")
     },
 }
+
+BENCHMARK_SEED = "benchmark_seed"  # env_config: fixes the 50 goal/object variations of every task
+# env_config key MTSACConfig.validate() writes: the trial's seed (config.seed, 0 if None), which
+# the env creator (given env_config only) needs for the variations; rewritten at every validate.
+TRIAL_SEED = "trial_seed"
+REWARD_FUNCTION_VERSION = "reward_function_version"  # env_config: Meta-World 3's reward, v1 or v2 (default)
 
 
 def env_config_rules(env: str) -> dict[str, Rule]:
     """The `env_config` keys a task set reads, and their rules."""
     rules = {"tasks": list_of(STRING)}  # any list of gymnasium ids instead of the named set
     if env.startswith("metaworld/"):
-        rules["benchmark_seed"] = integer(0)  # fixes the 50 goal/object variations of every task
+        rules[BENCHMARK_SEED] = integer(0)  # absent: the variations follow the trial's seed
+        rules[TRIAL_SEED] = integer(0)
+        rules[REWARD_FUNCTION_VERSION] = choice("v1", "v2")
     return rules
+
+
+def variation_seed(env_config: dict, seed: int | None = None) -> int:
+    """The seed of the Meta-World goal variations: `benchmark_seed` when given, else the trial's
+    seed (`seed`, or the env_config's trial_seed; 0 if neither)."""
+    if env_config.get(BENCHMARK_SEED) is not None:
+        return int(env_config[BENCHMARK_SEED])
+    return int(seed if seed is not None else env_config.get(TRIAL_SEED) or 0)
+
+
+def with_trial_seed(env, env_config: dict, seed: int | None) -> dict:
+    """env_config with the trial's seed for a Meta-World env creator (unchanged if already there)."""
+    if not (isinstance(env, str) and env.startswith("metaworld/")) or env_config.get(TRIAL_SEED) == (seed or 0):
+        return env_config
+    return {**env_config, TRIAL_SEED: seed or 0}
+
+
+def _task_set_settings(env_config: dict, seed: int | None = None) -> dict:
+    """get_task_set's keyword settings from an env_config (and the trial's seed)."""
+    return {"seed": variation_seed(env_config, seed),
+            REWARD_FUNCTION_VERSION: env_config.get(REWARD_FUNCTION_VERSION, "v2")}
 
 
 def check_env_config(env: str, env_config: dict) -> TaskSet:
@@ -123,30 +154,34 @@ def check_env_config(env: str, env_config: dict) -> TaskSet:
         raise SettingError(f"env: {unknown_name_message('task set', env, list(TASK_SET_BUILDERS))}")
     check_settings(env_config, env_config_rules(env), "env_config")
     try:
-        return get_task_set(env, env_config.get("tasks"), seed=env_config.get("benchmark_seed", 0))
+        return get_task_set(env, env_config.get("tasks"), **_task_set_settings(env_config))
     except ValueError as e:
         raise SettingError(f"env_config.tasks: {e}") from None
 
 
-def get_task_set(env: str, tasks: list[str] | None = None, *, seed: int = 0) -> TaskSet:
-    """The TaskSet of a registered name, or of a user-given list of gymnasium ids (`tasks`)."""
-    return _cached_task_set(env, tuple(tasks) if tasks else None, seed)
+def get_task_set(env: str, tasks: list[str] | None = None, *, seed: int = 0,
+                 reward_function_version: str = "v2") -> TaskSet:
+    """The TaskSet of a registered name, or of a user-given list of gymnasium ids (`tasks`);
+    seed and reward_function_version are Meta-World's (the variations, the reward)."""
+    return _cached_task_set(env, tuple(tasks) if tasks else None, seed, reward_function_version)
 
 
 @functools.lru_cache(maxsize=32)
-def _cached_task_set(env: str, tasks: tuple[str, ...] | None, seed: int) -> TaskSet:
+def _cached_task_set(env: str, tasks: tuple[str, ...] | None, seed: int, reward_function_version: str) -> TaskSet:
     if tasks:
         return _custom_task_set(env, list(tasks))
     if env not in TASK_SET_BUILDERS:
         raise ValueError(unknown_name_message("env", env, list(TASK_SET_BUILDERS)))
-    return TASK_SET_BUILDERS[env](seed)
+    return TASK_SET_BUILDERS[env](seed=seed, reward_function_version=reward_function_version)
 
 
 def task_set_of(config) -> TaskSet:
-    """The TaskSet an AlgorithmConfig (or a dict with env / env_config) trains on."""
+    """The TaskSet an AlgorithmConfig (or a dict with env / env_config / seed) trains on: for
+    Meta-World, the variations of its seed (or benchmark_seed) and its reward version."""
     env = config["env"] if isinstance(config, dict) else config.env
     env_config = (config.get("env_config") if isinstance(config, dict) else config.env_config) or {}
-    return get_task_set(env, env_config.get("tasks"), seed=env_config.get("benchmark_seed", 0))
+    seed = config.get("seed") if isinstance(config, dict) else config.seed
+    return get_task_set(env, env_config.get("tasks"), **_task_set_settings(env_config, seed))
 
 
 def _custom_task_set(name: str, tasks: list[str]) -> TaskSet:
@@ -182,7 +217,7 @@ def make_multitask_env(config: dict, task_set_name: str) -> gym.Env:
     RLlib calls it with `num_envs` in the config (gym_env_vectorize_mode=
     "vector_entry_point"); without `num_envs` it builds the single env of `task_index`.
     """
-    task_set = get_task_set(task_set_name, config.get("tasks"), seed=config.get("benchmark_seed", 0))
+    task_set = get_task_set(task_set_name, config.get("tasks"), **_task_set_settings(config))
     if "num_envs" not in config:
         return task_set.make(int(config.get("task_index", 0)))
     return gym.vector.SyncVectorEnv(

@@ -25,6 +25,7 @@ class NetworkConfig:
     heads: str = "multi"
     head_hidden: int | None = 128  # hidden units of each output function; None: linear head
     task_encoder_init: str = "default"  # "default" (PyTorch) or "xavier" (MetaWorld)
+    head_init: str = "default"  # the output functions' weights: "default" (PyTorch) or "xavier" (MetaWorld's SAC)
     task_id_in_input: bool = False  # concatenate the one-hot task id to a vector input (the paper's MTSAC)
     first_expert: int = 0  # the expert Gram-Schmidt starts from (the paper's u1/u2/u3 ablation)
     transfer_from: str | None = None  # a checkpoint whose experts are loaded and frozen (modules/transfer.py)
@@ -66,6 +67,7 @@ MODEL_CONFIG_RULES: dict[str, Rule] = {
     "heads": choice(*HEAD_KINDS),
     "head_hidden": integer(1) | NONE,
     "task_encoder_init": choice("default", "xavier"),
+    "head_init": choice("default", "xavier"),
     "task_id_in_input": BOOL,
     "first_expert": integer(0),
     "transfer_from": STRING | NONE,

@@ -81,6 +81,21 @@ def _layers(x: torch.Tensor, weights, biases) -> torch.Tensor:
     return x
 
 
+def xavier_init_heads_(head: nn.Module) -> None:
+    """Xavier-uniform (gain 1) weights for every Linear of a MultiHead's or SingleHead's output
+    functions, each task's on its own fan-in and fan-out (the authors' SAC heads); biases keep
+    PyTorch's default."""
+    with torch.no_grad():
+        if isinstance(head, MultiHead):
+            for w in head.weights:  # [T, in, out]: task t's Linear(in -> out), transposed
+                bound = (6.0 / (w.shape[1] + w.shape[2])) ** 0.5
+                w.uniform_(-bound, bound)
+            return
+        for layer in head.modules():
+            if isinstance(layer, nn.Linear):
+                nn.init.xavier_uniform_(layer.weight)
+
+
 class SingleHead(nn.Module):
     """One shared output function; the one-hot task id is concatenated to its input."""
 

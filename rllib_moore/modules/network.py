@@ -14,7 +14,7 @@ from torch import nn
 
 from rllib_moore.modules.config import SINGLE_EXPERT_METHODS, NetworkConfig, check_num_experts
 from rllib_moore.modules.gram_schmidt import gram_schmidt
-from rllib_moore.modules.heads import MultiHead, SingleHead
+from rllib_moore.modules.heads import MultiHead, SingleHead, xavier_init_heads_
 from rllib_moore.modules.mixing import mix_experts
 
 
@@ -38,6 +38,8 @@ class MooreNetwork(nn.Module):
         self.gs_order = [f, *range(f), *range(f + 1, k)] if self.orthogonalise and f else None
         head_cls = MultiHead if cfg.heads == "multi" else SingleHead
         self.head = head_cls(num_tasks, experts.out_dim, out_dim, cfg.head_hidden)
+        if cfg.head_init == "xavier":
+            xavier_init_heads_(self.head)
 
     def forward(self, x: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
         """x [B, ...], task_id [B] -> [B, out_dim]."""

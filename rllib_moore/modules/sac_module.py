@@ -27,8 +27,11 @@ from rllib_moore.modules.network import MooreNetwork
 from rllib_moore.modules.ppo_module import check_multitask_space
 
 LOG_STD_MIN, LOG_STD_MAX = -10.0, 2.0
-# The MetaWorld networks (docs/authors_settings.md, Meta-World: MTSAC settings): Linear(400 -> 2|A|) heads, Xavier task encoder.
-SAC_NETWORK_DEFAULTS = {"head_hidden": None, "task_encoder_init": "xavier"}
+# The MetaWorld networks (docs/authors_settings.md, Meta-World: MTSAC settings): Linear(400 -> 2|A|) heads,
+# Xavier task encoder, Xavier heads (docs/authors_settings.md, Details found in the authors' code).
+SAC_NETWORK_DEFAULTS = {"head_hidden": None, "task_encoder_init": "xavier", "head_init": "xavier"}
+# The model_config key MTSACConfig adds (its `initial_alpha`): every task's alpha at the start.
+INITIAL_ALPHA = "initial_alpha"
 
 # forward_train outputs (all [B] unless noted).
 Q1, Q2 = "q1", "q2"                      # Q(s, a) of the replayed action
@@ -62,7 +65,9 @@ class MooreSACTorchRLModule(TorchRLModule, QNetAPI, TargetNetworkAPI, InferenceO
         if not self.inference_only:
             self.critic = self._network(cfg, obs_dim + act_dim, 1)
             self.critic_twin = self._network(cfg, obs_dim + act_dim, 1)
-            self.log_alpha = torch.nn.Parameter(torch.zeros(num_tasks))  # one temperature per task, alpha = 1
+            initial_alpha = float((self.model_config or {}).get(INITIAL_ALPHA, 1.0))
+            # One temperature per task, alpha = initial_alpha (1: log_alpha 0, the authors').
+            self.log_alpha = torch.nn.Parameter(torch.full((num_tasks,), math.log(initial_alpha)))
             self.make_target_networks()
 
     def _network(self, cfg: NetworkConfig, in_dim: int, out_dim: int) -> MooreNetwork:
