@@ -173,3 +173,40 @@ def test_reward_function_versions_differ():
     task_set = task_set_of({"env": MT10, "env_config": {"reward_function_version": "v1"}, "seed": 0})
     assert task_set.make(0).unwrapped.reward_function_version == "v1"
     assert get_task_set(MT10).make(0).unwrapped.reward_function_version == "v2"  # the default
+
+
+# -- 5. each evaluation at the env steps of the weights it evaluated ---------------------------------
+
+EVAL_TINY = {"eval_episodes_per_task": 1, "eval_envs_per_task": 1, "evaluation_interval": 1,
+             "learning_starts_per_task": 5, "actor_warmup_per_task": 5}
+
+
+@pytest.mark.parametrize("parallel", [False, True], ids=["after-training", "parallel"])
+def test_evaluation_says_which_weights_it_evaluated(parallel):
+    cfg = sac_config(**EVAL_TINY, evaluation_parallel_to_training=parallel,
+                     evaluation_num_env_runners=1 if parallel else 0)
+    algo = cfg.build_algo()
+    try:
+        results = [algo.train() for _ in range(2)]  # 100 env steps an iteration
+    finally:
+        algo.stop()
+    steps = [r["num_env_steps_sampled_lifetime"] for r in results]
+    weights = [r["evaluation"]["weights_env_steps"] for r in results]
+    assert steps == [100, 200]
+    # In parallel iteration i evaluates the weights it started with; otherwise those it produced.
+    assert weights == ([0, 100] if parallel else [100, 200])
+    assert all(0 <= r["evaluation"]["env_runners"]["success_rate_mean"] <= 1 for r in results)
+
+
+def test_report_places_evaluations_at_their_weights(tmp_path):
+    from rllib_moore.analysis.results import Trial
+
+    rows = [{"num_env_steps_sampled_lifetime": 100, "evaluation/weights_env_steps": 0,
+             "evaluation/env_runners/success_rate_mean": 0.1, "env_runners/episode_return_mean": 1.0},
+            {"num_env_steps_sampled_lifetime": 200, "evaluation/weights_env_steps": 100,
+             "evaluation/env_runners/success_rate_mean": 0.3, "env_runners/episode_return_mean": 2.0},
+            {"num_env_steps_sampled_lifetime": 300, "evaluation/env_runners/success_rate_mean": 0.5}]  # an older run's row
+    trial = Trial(tmp_path, {"env": MT10}, rows)
+    x, y = trial.series("evaluation/env_runners/success_rate_mean")
+    assert x.tolist() == [0, 100, 300] and y.tolist() == [0.1, 0.3, 0.5]
+    assert trial.series("env_runners/episode_return_mean")[0].tolist() == [100, 200]  # training keys: their own steps

@@ -1,6 +1,7 @@
-# The MTSAC baseline on MetaWorld MT10-rand, as the paper ran it: one expert, single head, the
-# one-hot task id concatenated to the state. The paper's full schedule, 20M env steps
-# (2M vector steps of all 10 tasks, one gradient update each).
+# The MTSAC baseline on MetaWorld MT10-rand: one expert, single head, the one-hot task id
+# concatenated to the state, on MOORE's schedule, 20M env steps (2M vector steps of all 10
+# tasks, one gradient update each). The paper did not run MTSAC: its MTSAC numbers are copied
+# from PaCo's paper, so this is this package's MTSAC, not the paper's run.
 # An iteration is 10k vector steps (100k env steps); every iteration evaluates 10 episodes per
 # task (success at any step). Every setting not written here is the paper's, as MTSACConfig's
 # default (README "Settings"). Cut it short with --stop, put the learner on a GPU with
@@ -12,8 +13,11 @@ mt10-mtsac:
     num_env_steps_sampled_lifetime: 20000000
   config:
     seed: 0
-    env_config:
-      benchmark_seed: 0      # fixes the 50 goal/object variations of every task
+    # The 50 goal/object variations of every task follow the seed (each run its own, as the
+    # authors' unseeded runs); to train every seed on the same ones:
+    # env_config:
+    #   benchmark_seed: 0
+    #   reward_function_version: v2   # Meta-World 3's reward (v2 default, v1 the older one)
     model_config:
       method: single_expert   # one expert, no task encoder (the MTSAC baseline)
       heads: single

@@ -11,8 +11,11 @@ mt50-moore:
     num_env_steps_sampled_lifetime: 100000000
   config:
     seed: 0
-    env_config:
-      benchmark_seed: 0      # fixes the 50 goal/object variations of every task
+    # The 50 goal/object variations of every task follow the seed (each run its own, as the
+    # authors' unseeded runs); to train every seed on the same ones:
+    # env_config:
+    #   benchmark_seed: 0
+    #   reward_function_version: v2   # Meta-World 3's reward (v2 default, v1 the older one)
     model_config:
       method: moore
       num_experts: 6

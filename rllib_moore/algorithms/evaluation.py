@@ -10,6 +10,7 @@ Algorithm's results under "evaluation"):
     env_runners/per_task/<task>/episode_return_mean  per task
     env_runners/per_task/<task>/success_rate         per task (success at any step)
     env_runners/num_episodes, env_runners/num_env_steps_sampled
+    weights_env_steps                                training env steps of the weights it evaluated
 """
 
 from __future__ import annotations
@@ -17,13 +18,47 @@ from __future__ import annotations
 import numpy as np
 import torch
 from ray.rllib.core.columns import Columns
-from ray.rllib.utils.metrics import ENV_RUNNER_RESULTS, EVALUATION_RESULTS
+from ray.rllib.utils.metrics import ENV_RUNNER_RESULTS, EVALUATION_RESULTS, NUM_ENV_STEPS_SAMPLED_LIFETIME
 from ray.rllib.utils.metrics.metrics_logger import MetricsLogger
 
 from rllib_moore.envs.multitask import OBS, TASK_ID, TaskSet, task_set_of
 from rllib_moore.algorithms.callbacks import PER_TASK
 from rllib_moore.algorithms.env_runner import single_threaded
 from rllib_moore.modules.action_sampling import exploration_dist_inputs, sample_actions
+
+
+WEIGHTS_ENV_STEPS = "weights_env_steps"  # result key evaluation/weights_env_steps
+
+
+def sampled_env_steps(algorithm) -> int:
+    """The env steps the algorithm has sampled for training (num_env_steps_sampled_lifetime)."""
+    return int(algorithm.metrics.peek((ENV_RUNNER_RESULTS, NUM_ENV_STEPS_SAMPLED_LIFETIME), default=0))
+
+
+class EvaluatedWeightsSteps:
+    """Algorithm mixin: what evaluation/weights_env_steps needs to know of a parallel evaluation.
+
+    With evaluation_parallel_to_training, RLlib syncs the weights to the evaluation env runners
+    as the iteration's training starts in a thread: the evaluation runs on the weights the
+    iteration started with, trained on the env steps sampled before it (the training thread
+    samples a first fragment before its first update, so the sync comes first). Otherwise the
+    evaluation runs after training, on the current weights.
+    """
+
+    parallel_evaluation_weights_env_steps: int | None = None
+
+    def _run_one_training_iteration_and_evaluation_in_parallel(self):
+        self.parallel_evaluation_weights_env_steps = sampled_env_steps(self)
+        try:
+            return super()._run_one_training_iteration_and_evaluation_in_parallel()
+        finally:
+            self.parallel_evaluation_weights_env_steps = None
+
+
+def evaluated_weights_env_steps(algorithm) -> int:
+    """The training env steps of the weights an evaluation running now evaluates."""
+    steps = getattr(algorithm, "parallel_evaluation_weights_env_steps", None)
+    return sampled_env_steps(algorithm) if steps is None else steps
 
 
 class PerTaskEvaluator:
@@ -211,6 +246,9 @@ def _log_results(algorithm, results: dict):
     logger = MetricsLogger()
     log_nested(logger, (), results)
     algorithm.metrics.aggregate([logger.reduce()], key=(EVALUATION_RESULTS, ENV_RUNNER_RESULTS))
+    weights = MetricsLogger()
+    weights.log_value(WEIGHTS_ENV_STEPS, evaluated_weights_env_steps(algorithm), window=1)
+    algorithm.metrics.aggregate([weights.reduce()], key=EVALUATION_RESULTS)
     steps = results["num_env_steps_sampled"]
     return results, steps, steps
 

@@ -1,4 +1,4 @@
-"""Multi-task SAC (MTSAC) as the paper's authors ran it on MetaWorld.
+"""Multi-task SAC (MTSAC): the SAC that the paper's authors trained MOORE with on MetaWorld.
 
 What differs from RLlib's SAC, and why (the authors' settings: docs/authors_settings.md, Meta-World: MTSAC settings):
 - a temperature per task: log_alpha is a vector of n_tasks (in the module), each sample's
@@ -42,6 +42,7 @@ from ray.rllib.utils.metrics import (
 
 from rllib_moore.algorithms.checks import check_config
 from rllib_moore.algorithms.common import MultiTaskConfigMixin, balance_envs, set_multitask_defaults
+from rllib_moore.algorithms.evaluation import EvaluatedWeightsSteps
 from rllib_moore.algorithms.guards import NonFiniteUpdateGuard
 from rllib_moore.algorithms.replay import TaskBalancedReplay
 from rllib_moore.envs.multitask import TASK_ID, task_set_of, with_trial_seed
@@ -233,7 +234,7 @@ def update_segments(first: int, last: int, actor_warmup: int) -> list[tuple[int,
     return [(start, end - start) for start, end in ((first, split), (split, last + 1)) if end > start]
 
 
-class MTSAC(SAC):
+class MTSAC(EvaluatedWeightsSteps, SAC):
     """SAC with a task-balanced replay in the driver and one update per vector step."""
 
     @classmethod

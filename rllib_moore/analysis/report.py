@@ -12,6 +12,7 @@ from matplotlib.figure import Figure
 from scipy import stats
 
 from rllib_moore.analysis.results import (
+    EVAL_X_KEY,
     X_KEY,
     Trial,
     choose_metrics,
@@ -344,7 +345,7 @@ def summary_text(results_dir: str, parts: list[TaskSetResults], left_out: list[T
                  analysis: CheckpointAnalysis | None) -> str:
     """summary.md: per task set the metric and the table, the seeds per method, the checkpoint."""
     lines = [f"# Report: {results_dir}", "",
-             (f"x axis: `{X_KEY}`. Curves: mean over seeds and its 95% confidence interval "
+             (f"x axis: `{X_KEY}`; an evaluation sits at `{EVAL_X_KEY}`, the env steps of the weights it evaluated, where its run logs them. Curves: mean over seeds and its 95% confidence interval "
               "(mean ± t_{0.975,n-1}·std/√n). Tables: mean ± std over seeds (sample std) of each seed's "
               "last evaluation at or before the env-step mark; the last column, the mean of each seed's last "
               f"{LAST_EVALUATIONS} evaluations. Runs that have not reached a mark (still running, or "

@@ -15,6 +15,8 @@ from rllib_moore.envs.task_sets import short_task_name
 from rllib_moore.errors import UsageError
 
 X_KEY = "num_env_steps_sampled_lifetime"
+# An evaluation's x: the env steps of the weights it evaluated (older runs lack it: X_KEY).
+EVAL_X_KEY = "evaluation/weights_env_steps"
 SUCCESS_KEY = "evaluation/env_runners/success_rate_mean"
 RETURN_KEY = "evaluation/env_runners/episode_return_mean"
 
@@ -44,8 +46,12 @@ class Trial:
         return {key for row in self.rows for key in row}
 
     def series(self, key: str) -> tuple[np.ndarray, np.ndarray]:
-        """(env steps, values) of the rows that have `key`, in env-step order."""
-        points = sorted(((row[X_KEY], row[key]) for row in self.rows if key in row and X_KEY in row),
+        """(env steps, values) of the rows that have `key`, in env-step order; an evaluation key
+        is placed at the env steps of the weights it evaluated where the row says them."""
+        def x_key(row: dict) -> str:
+            return EVAL_X_KEY if key.startswith("evaluation/") and EVAL_X_KEY in row else X_KEY
+
+        points = sorted(((row[x_key(row)], row[key]) for row in self.rows if key in row and x_key(row) in row),
                         key=lambda point: point[0])
         return np.array([p[0] for p in points], dtype=float), np.array([p[1] for p in points], dtype=float)
 

@@ -1,5 +1,7 @@
-# The paper's MetaWorld MT10-rand comparison: MOORE and MOE (multi-head, k = 4) and MTSAC (one
+# The methods of the paper's MetaWorld MT10-rand table: MOORE and MOE (multi-head, k = 4) and MTSAC (one
 # expert, single head, the one-hot task id in the state), 10 seeds each, the full schedule.
+# The paper ran MOORE and MOE; its MTSAC numbers are PaCo's. Each seed trains on its own goal
+# variations (env_config.benchmark_seed fixes them for all seeds).
 # Cut it down with --num-seeds 3 and --max-concurrent-trials N; `rllib report
 # ray_results/<experiment>` makes the figures and the table.
 mt10-methods:
