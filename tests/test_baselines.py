@@ -101,40 +101,9 @@ def _losses(learner, batch: dict) -> dict:
 
 
 def _loss(learner, batch: dict) -> dict:
-    """The losses of `batch` as a one-minibatch critic epoch (the critic trains on it and steps)."""
-    rows = len(batch[Columns.REWARDS])
-    learner._critic_rows_left, learner._critic_epoch_rows = {MID: rows}, {MID: rows}
+    """The losses of `batch` as a minibatch the critic trains on (critic_full_batch false)."""
+    learner._critic_rows_left = {MID: len(batch[Columns.REWARDS])}
     return _losses(learner, batch)
-
-
-@pytest.mark.parametrize("pcgrad", [False, True])
-def test_full_batch_critic_steps_once_on_the_gradient_of_the_whole_epoch(pcgrad):
-    """critic_full_batch: the first minibatch's critic gradient is held back; the last one hands
-    the optimiser the gradient of the whole batch (with PCGrad: the projection of the whole batch's
-    task gradients). The minibatches hold different shares of each task's rows. Two tasks, so that
-    PCGrad's random projection order does not matter."""
-    algo = small_config(pcgrad=pcgrad).build_algo()
-    try:
-        learner = algo.learner_group._learner
-        module = learner.module[MID]
-        batch = _fixed_minibatch(module)
-        batch = _rows(batch, batch[Columns.OBS][TASK_ID] != 1)  # 20 rows of task 0, 20 of task 2
-        critic = list(module.critic.parameters())
-        full = learner.compute_gradients(_loss(learner, batch))
-        expected = [full[p].clone() for p in critic]
-
-        task = batch[Columns.OBS][TASK_ID]
-        position = torch.arange(len(task))
-        first = torch.isin(position, torch.cat([position[task == 0][:12], position[task == 2][:4]]))
-        learner._critic_rows_left, learner._critic_epoch_rows = {MID: len(task)}, {MID: len(task)}
-        got = learner.compute_gradients(_losses(learner, _rows(batch, first)))
-        assert not any(p in got for p in critic) and all(p.grad is None for p in critic)
-        assert all(p in got for p in module.actor.experts.parameters())  # the actor steps every minibatch
-        got = learner.compute_gradients(_losses(learner, _rows(batch, ~first)))
-        for p, e in zip(critic, expected):
-            torch.testing.assert_close(got[p], e, rtol=1e-4, atol=1e-7)
-    finally:
-        algo.stop()
 
 
 @pytest.mark.parametrize("tasks", [(0, 1, 2), (0, 2)])  # all tasks; a minibatch without task 1's rows
@@ -220,7 +189,8 @@ def test_cosine_regulariser_trains_and_is_logged():
         actor = _params(algo, "actor")
         result = algo.train()
         learner = result["learners"][MID]
-        assert np.isfinite(learner["policy_loss"]) and 0 < learner["cosine_loss"] <= 2  # actor + critic
+        assert np.isfinite(learner["policy_loss"]) and 0 < learner["cosine_loss"] <= 1  # the actor's minibatches
+        assert 0 < learner["critic_cosine_loss"] <= 1  # the critic's full-batch step
         assert any(not torch.equal(a, b) for a, b in zip(actor, _params(algo, "actor")))
     finally:
         algo.stop()

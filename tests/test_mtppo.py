@@ -15,6 +15,7 @@ from ray.rllib.evaluation.postprocessing import Postprocessing
 
 from rllib_moore.algorithms import MTPPO, MTPPOConfig
 from rllib_moore.algorithms.mtppo import standardize_per_task
+from rllib_moore.algorithms.pcgrad import pcgrad_mean
 from rllib_moore.envs import TASK_ID, make_multitask_env
 
 
@@ -139,6 +140,60 @@ def test_critic_steps_once_per_epoch_with_full_batch_else_once_per_minibatch(ful
             assert _adam_steps(algo, "critic") == 2
         else:
             assert _adam_steps(algo, "critic") == _adam_steps(algo, "actor") > 2
+    finally:
+        algo.stop()
+
+
+def _fresh_adam_step(params: list[torch.Tensor], grads: list[torch.Tensor], lr: float) -> list[torch.Tensor]:
+    """The parameters after one step of a fresh torch.optim.Adam on these gradients."""
+    copies = [p.detach().clone().requires_grad_(True) for p in params]
+    for c, g in zip(copies, grads):
+        c.grad = g.clone()
+    torch.optim.Adam(copies, lr=lr).step()
+    return [c.detach() for c in copies]
+
+
+@pytest.mark.parametrize("pcgrad", [False, True])
+def test_full_batch_critic_is_one_adam_step_on_the_whole_batch(pcgrad):
+    """critic_full_batch: one update moves the critic by one Adam step on the gradient of the MSE
+    over the whole train batch (PCGrad: the projection of the per-task full-batch gradients),
+    computed here by hand. The batch of 195 rows does not split into the 96-row minibatches, so a
+    critic trained on the minibatches of one epoch would see some rows twice."""
+    algo = small_config().multitask(pcgrad=pcgrad).build_algo()
+    try:
+        learner = algo.learner_group._learner
+        module = learner.module["default_policy"]
+        params = list(module.critic.parameters())
+        episodes = algo.env_runner.sample(num_timesteps=3 * 64)
+        batch = learner._learner_connector(rl_module=learner.module, batch={}, episodes=copy.deepcopy(episodes),
+                                           shared_data={}, metrics=learner.metrics)["default_policy"]
+        mask, task = batch[Columns.LOSS_MASK].bool(), batch[Columns.OBS][TASK_ID].long()
+        assert len(mask) % algo.config.minibatch_size and not mask.all()
+        sq_err = (module.compute_values(batch) - batch[Postprocessing.VALUE_TARGETS]) ** 2  # [N]
+        if pcgrad:
+            per_task = []  # T x [P]
+            for t in range(3):
+                of_task = torch.autograd.grad(sq_err[mask & (task == t)].mean(), params, retain_graph=True,
+                                              allow_unused=True)
+                per_task.append(torch.cat([(g if g is not None else torch.zeros_like(p)).flatten()
+                                           for p, g in zip(params, of_task)]))
+            gen = torch.Generator()
+            gen.set_state(learner._pcgrad_generator.get_state())  # the critic's projection is the update's first
+            flat = pcgrad_mean(torch.stack(per_task), gen)  # [P]
+            grads = [g.view_as(p) for g, p in zip(torch.split(flat, [p.numel() for p in params]), params)]
+        else:
+            grads = list(torch.autograd.grad(sq_err[mask].mean(), params))
+        expected = _fresh_adam_step(params, grads, algo.config.critic_lr)
+
+        learner.update(episodes=episodes, num_epochs=2, minibatch_size=algo.config.minibatch_size,
+                       shuffle_batch_per_epoch=True)
+        optim = learner.get_optimizer("default_policy", "critic")
+        for p, g, e in zip(params, grads, expected):
+            assert int(optim.state[p]["step"]) == 1  # the minibatches left the critic alone
+            # Adam's first moment after one step is (1 - beta1) x the gradient it stepped on.
+            torch.testing.assert_close(optim.state[p]["exp_avg"], 0.1 * g, rtol=1e-4, atol=1e-10)
+            torch.testing.assert_close(p.detach(), e, rtol=0, atol=1e-5)  # 1% of lr
+        assert _adam_steps(algo, "actor") == 5  # ceil(2 x 195 / 96) minibatches
     finally:
         algo.stop()
 

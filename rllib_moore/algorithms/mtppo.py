@@ -3,23 +3,26 @@
 What differs from RLlib's PPO, and why (the authors' settings: docs/authors_settings.md, MiniGrid: MTPPO settings):
 - advantages are normalised per task, not over the whole batch;
 - actor and critic are separate networks with their own Adam; the actor is trained for
-  `num_epochs` (8) epochs, the critic for `critic_num_epochs` (1); with `critic_full_batch`
-  (default, the authors': MushroomRL's batch_size=0) the critic takes one Adam step per epoch, on
-  the gradient of the whole batch, accumulated over the actor's minibatches;
+  `num_epochs` (8) epochs over minibatches, the critic for `critic_num_epochs` (1); with
+  `critic_full_batch` (default, the authors': MushroomRL's batch_size=0) each critic epoch is one
+  Adam step on the gradient of the whole batch, taken at the start of the update, before the
+  actor's minibatches (`critic_full_batch: false`: a critic step with every minibatch of the
+  critic's epochs);
 - plain MSE critic loss (no value clipping), no KL penalty;
 - every iteration samples `steps_per_task` vector steps, one env step per task each, and
   minibatches hold `minibatch_size_per_task` x n_tasks samples;
 - evaluation: `eval_episodes_per_task` episodes per task, stochastic policy,
   undiscounted return (rllib_moore/algorithms/evaluation.py).
 
-Baselines, off by default: `pcgrad` (PCGrad on the per-task losses, rllib_moore/algorithms/pcgrad.py)
-and `cosine_loss_coeff` (the paper's appendix cosine-similarity regulariser, for MOE).
+Baselines, off by default: `pcgrad` (PCGrad on the per-task losses, rllib_moore/algorithms/pcgrad.py;
+the full-batch critic projects the per-task gradients of the whole batch) and `cosine_loss_coeff`
+(the paper's appendix cosine-similarity regulariser, for MOE).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any, Callable
+from typing import Any, Callable, Iterable, Iterator
 
 import torch
 from ray.rllib.algorithms.ppo import PPO, PPOConfig
@@ -29,6 +32,7 @@ from ray.rllib.core.columns import Columns
 from ray.rllib.core.rl_module.apis import ValueFunctionAPI
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 from ray.rllib.evaluation.postprocessing import Postprocessing
+from ray.rllib.policy.sample_batch import SampleBatch
 from ray.rllib.utils.annotations import override
 from ray.rllib.utils.numpy import convert_to_numpy
 from ray.rllib.utils.postprocessing.value_predictions import compute_value_targets
@@ -70,7 +74,7 @@ class MTPPOConfig(MultiTaskConfigMixin, PPOConfig):
         self.minibatch_size_per_task = 256
         self.critic_lr = 1e-3
         self.critic_num_epochs = 1
-        self.critic_full_batch = True  # one critic step per epoch on the whole batch's gradient
+        self.critic_full_batch = True  # each critic epoch: one step on the whole batch's gradient
         self.eval_episodes_per_task = 16
         self.pcgrad = False  # PCGrad: per-task gradients, conflicting ones projected (Yu et al. 2020)
         self.cosine_loss_coeff = 0.0  # weight of the mean |cosine| between expert outputs (0: off)
@@ -208,13 +212,29 @@ def _expert_cosine_rows(net: MooreNetwork, batch: dict[str, Any]) -> torch.Tenso
     return expert_cosine_similarity(net.expert_representations(obs[OBS], task))  # [B]
 
 
+def _accumulate(total: torch.Tensor | None, grad: torch.Tensor | None, param: torch.Tensor) -> torch.Tensor | None:
+    """total + grad, in the parameter's memory layout (None where neither has a gradient).
+
+    autograd.grad may return a transposed (non-contiguous) gradient, which fused Adam would read
+    in the wrong element order; backward() gives .grad the parameter's layout, and so does this.
+    """
+    if grad is None:
+        return total
+    if total is None:
+        return torch.empty_like(param).copy_(grad)
+    return total.add_(grad)
+
+
 class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
     """PPO loss with a separate actor/critic optimiser and a critic trained for fewer epochs;
     optionally PCGrad over the per-task losses and the cosine regulariser.
 
+    With critic_full_batch the update starts with the critic's full-batch step(s)
+    (_create_iterator_if_necessary), and the minibatches that follow train the actor alone.
+
     Several learners (num_learners > 1) average their gradients themselves, one all_reduce per
-    minibatch, instead of through torch DDP: DDP expects the same parameters to get gradients
-    in every step, but the critic trains only in its first epoch(s), and PCGrad needs each
+    step, instead of through torch DDP: DDP expects the same parameters to get gradients
+    in every step, but actor and critic step apart, and PCGrad needs each
     task's gradient summed over the learners before it projects them.
     """
 
@@ -229,16 +249,11 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
         # PCGrad: each module's per-task losses of the current minibatch, and the projection order's RNG.
         self._task_losses: dict[str, list[torch.Tensor]] = {}
         self._task_present: dict[str, torch.Tensor] = {}  # [T] bool: the tasks with rows in the minibatch
-        self._task_rows: dict[str, torch.Tensor] = {}  # [T]: the minibatch's rows of each task, all learners'
         self._pcgrad_generator = torch.Generator().manual_seed(self.config.seed or 0)
         self._trained_optimizers: dict[str, list[str]] = {}  # module id -> the optimisers this minibatch trains
         self._task_names = task_set_of(self.config).task_names  # for the per-task metrics
-        # critic_full_batch: per module, this minibatch's row weight and whether it ends a critic
-        # epoch; the weighted sum of the epoch's critic gradients so far, and of their weights.
-        self._critic_epoch_rows: dict[str, int] = {}
-        self._critic_minibatch: dict[str, tuple[torch.Tensor, bool]] = {}
-        self._critic_grad_sum: dict[str, dict[Any, list]] = {}
-        self._critic_weight_sum: dict[str, torch.Tensor] = {}
+        # critic_full_batch false: per module, the rows the critic still trains on in this update.
+        self._critic_rows_left: dict[str, int] = {}
         broadcast_from_first_learner([p for m in self.module.values() for p in m.parameters()])  # replicas start equal
 
     @override(PPOTorchLearner)
@@ -272,15 +287,104 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
 
     def _make_batch_if_necessary(self, training_data):
         batch = super()._make_batch_if_necessary(training_data)
-        # Rows the critic still trains on in this update: critic_num_epochs epochs (of the largest
-        # shard, so that all learners train the critic on the same minibatches).
-        self._critic_epoch_rows = {
-            mid: int(max_over_learners(torch.tensor(len(b), device=self._device)))
+        # critic_full_batch false: the critic trains on the minibatches of its critic_num_epochs
+        # epochs (of the largest shard, so that all learners train the critic on the same minibatches).
+        epochs = 0 if self.config.critic_full_batch else self.config.critic_num_epochs
+        self._critic_rows_left = {
+            mid: epochs * int(max_over_learners(torch.tensor(len(b), device=self._device))) if epochs else 0
             for mid, b in batch.policy_batches.items()
         }
-        self._critic_rows_left = {mid: self.config.critic_num_epochs * n for mid, n in self._critic_epoch_rows.items()}
-        self._critic_grad_sum, self._critic_weight_sum = {}, {}
         return batch
+
+    @override(PPOTorchLearner)
+    def _create_iterator_if_necessary(self, *, training_data, **kwargs):
+        """The update's minibatches; with critic_full_batch, led by the critic's full-batch steps."""
+        if not self.config.critic_full_batch:
+            return super()._create_iterator_if_necessary(training_data=training_data, **kwargs)
+        if training_data.data_iterators:
+            raise ValueError(
+                "critic_full_batch steps the critic on the whole train batch, which a data iterator streams "
+                "in minibatches; set critic_full_batch=False to train the critic on the minibatches")
+        minibatches = super()._create_iterator_if_necessary(training_data=training_data, **kwargs)
+        if minibatches is None:  # the learners skip this update
+            return None
+        # RLlib's minibatch iterators (cyclic, or one minibatch) hold the whole batch as _batch.
+        return self._critic_steps_then(minibatches._batch.policy_batches, minibatches)
+
+    def _critic_steps_then(self, batch: dict[str, SampleBatch], minibatches: Iterable) -> Iterator:
+        """The critic's critic_num_epochs full-batch steps, then the actor's minibatches.
+
+        A generator: the steps run when the update starts iterating (after
+        before_gradient_based_update), on the batch before the minibatch iterator shuffles it.
+        """
+        for _ in range(self.config.critic_num_epochs):
+            self._critic_full_batch_step(batch)
+        yield from minibatches
+
+    def _critic_full_batch_step(self, batch: dict[str, SampleBatch]) -> None:
+        """One optimiser step of every module's critic on the gradient of its loss over the whole
+        batch, all learners' rows (the authors' full-batch fit), guarded as every step is."""
+        for optim in self._optimizer_parameters:
+            optim.zero_grad(set_to_none=True)
+        losses, grads = {}, {}
+        for module_id, module_batch in batch.items():
+            losses[module_id], module_grads = self._critic_gradients(module_id, module_batch)
+            grads.update(module_grads)
+        self.apply_gradients(self.postprocess_gradients(self._guard_gradients(losses, grads)))
+
+    def _critic_gradients(
+        self, module_id: str, batch: SampleBatch
+    ) -> tuple[torch.Tensor, dict[Any, torch.Tensor]]:
+        """(the critic's loss on the whole batch, {param ref: gradient}), the gradient averaged over
+        the learners; with PCGrad, the projection of the per-task gradients of the whole batch (the
+        authors' PCGrad critic: per-task full-batch losses, one projection) and the tasks' loss sum.
+
+        Computed in chunks of a minibatch's rows, their gradients summed: a minibatch's memory.
+        """
+        config, module = self.config, self.module[module_id].unwrapped()
+        refs = [ref for name, optim in self.get_optimizers_for_module(module_id) if name == "critic"
+                for ref in self._optimizer_parameters[optim]]
+        if not refs:  # a critic with nothing to train
+            return torch.zeros((), device=self._device), {}
+        params = [self._params[ref] for ref in refs]
+        mask = batch.get(Columns.LOSS_MASK)
+        mask = torch.ones_like(batch[Columns.REWARDS], dtype=torch.bool) if mask is None else mask.bool()  # [N]
+        # Each group's loss (a task's with PCGrad, else the batch's) is the mean over all learners'
+        # rows of the group: the rows' sum over the learners' mean row count, as in compute_loss_for_module.
+        groups = module.num_tasks if config.pcgrad else 1
+        group = batch[Columns.OBS][TASK_ID].long() if config.pcgrad else torch.zeros_like(mask, dtype=torch.long)
+        count = sum_over_learners(rows_per_task(group, mask.float(), groups))  # [G], all learners' rows
+        weight = mask / (count.clamp_min(1) / num_learner_processes())[group]  # [N], 0 for masked rows
+        sums: list[list[torch.Tensor | None]] = [[None] * len(params) for _ in range(groups)]  # [G][P]
+        losses, vf, cos = [], [], []
+        chunk = config.minibatch_size or len(mask)
+        for start in range(0, len(mask), chunk):
+            rows, w, g = batch[start:start + chunk], weight[start:start + chunk], group[start:start + chunk]
+            vf_rows = (module.compute_values(rows) - rows[Postprocessing.VALUE_TARGETS]) ** 2  # [B]
+            row_loss = config.vf_loss_coeff * vf_rows
+            vf.append(vf_rows.detach())
+            if config.cosine_loss_coeff:
+                cos_rows = _expert_cosine_rows(module.critic, rows)  # [B]
+                row_loss = row_loss + config.cosine_loss_coeff * cos_rows
+                cos.append(cos_rows.detach())
+            for t in range(groups):
+                losses.append((torch.where(g == t, w, 0.0) * row_loss).sum())
+                grads = torch.autograd.grad(losses[-1], params, retain_graph=t < groups - 1, allow_unused=True)
+                sums[t] = [_accumulate(s, d, p) for s, d, p in zip(sums[t], grads, params)]
+
+        def mean(x: list[torch.Tensor]) -> torch.Tensor:
+            return torch.where(mask, torch.cat(x), 0.0).sum() / mask.sum().clamp_min(1)
+
+        self.metrics.log_value((module_id, "vf_loss"), mean(vf), window=1)
+        if cos:
+            self.metrics.log_value((module_id, "critic_cosine_loss"), mean(cos), window=1)
+        loss = torch.stack(losses).detach().sum()
+        if config.pcgrad:
+            return loss, self._pcgrad_network(dict(zip(refs, zip(*sums))), count > 0)
+        if num_learner_processes() == 1:  # parameters no row reaches (an absent task's head) keep no gradient
+            return loss, {ref: s for ref, s in zip(refs, sums[0]) if s is not None}
+        local = [torch.zeros_like(p) if s is None else s for p, s in zip(params, sums[0])]
+        return loss, dict(zip(refs, average_over_learners(local)))
 
     @override(PPOTorchLearner)
     def compute_loss_for_module(self, *, module_id, config, batch: dict[str, Any], fwd_out) -> torch.Tensor:
@@ -309,14 +413,11 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
         nets = [module.actor]
         self._trained_optimizers[module_id] = ["actor"]
 
-        # Critic: MSE to the GAE value targets, only during its first critic_num_epochs passes.
+        # Critic (critic_full_batch false): MSE to the GAE value targets, only during its first
+        # critic_num_epochs passes. With critic_full_batch it took its step before the minibatches.
         vf_rows = None
-        rows_left = self._critic_rows_left.get(module_id, 0)
-        if rows_left > 0:
-            epoch_rows = self._critic_epoch_rows.get(module_id, rows_left)
-            rows_after_this_epoch = epoch_rows * ((rows_left - 1) // epoch_rows)
-            self._critic_rows_left[module_id] = rows_left - len(adv)
-            self._critic_minibatch[module_id] = (rows_per_learner, rows_left - len(adv) <= rows_after_this_epoch)
+        if self._critic_rows_left.get(module_id, 0) > 0:
+            self._critic_rows_left[module_id] -= len(adv)
             vf_rows = (module.compute_values(batch) - batch[Postprocessing.VALUE_TARGETS]) ** 2
             nets.append(module.critic)
             self._trained_optimizers[module_id].append("critic")
@@ -365,7 +466,6 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
             return lambda x: torch.where(rows, x, 0.0).sum() / (count[t].clamp_min(1) / learners)
 
         self._task_losses[module_id] = [reduced_loss(task_mean(t)) for t in range(module.num_tasks)]
-        self._task_rows[module_id] = count
         present = self._task_present[module_id] = count > 0
         return (torch.stack(self._task_losses[module_id]) * present).sum() / present.sum()
 
@@ -375,52 +475,9 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
             grads = self._pcgrad_gradients()
         else:
             grads = self._average_over_learners(super().compute_gradients(loss_per_module, **kwargs))
-        # Parameters without gradient this step (the critic after its epochs) are left out.
+        # Parameters without gradient this step (the critic outside its epochs) are left out.
         grads = {pid: g for pid, g in grads.items() if g is not None}
-        if self.config.critic_full_batch and not self.config.pcgrad:
-            grads = self._critic_step_once_per_epoch(grads)
-        self._critic_minibatch = {}
         return self._guard_gradients(loss_per_module, grads)
-
-    def _critic_step_once_per_epoch(self, grads: dict) -> dict:
-        """critic_full_batch without PCGrad: the critic's gradients leave `grads` until the
-        epoch's last minibatch, which hands the optimiser their row-weighted mean."""
-        for module_id, (rows, _) in self._critic_minibatch.items():
-            refs = [ref for name, optim in self.get_optimizers_for_module(module_id) if name == "critic"
-                    for ref in self._optimizer_parameters[optim]]
-            for ref in refs:
-                self._params[ref].grad = None  # the critic's optimiser skips the minibatch unless it ends the epoch
-            held = self._hold_critic_gradients(module_id, {ref: (grads.pop(ref, None),) for ref in refs}, rows[None])
-            if held is not None:
-                grads.update({ref: g[0] for ref, g in held[0].items() if g[0] is not None})
-        return grads
-
-    def _hold_critic_gradients(
-        self, module_id: str, grads: dict[Any, tuple], weights: torch.Tensor
-    ) -> tuple[dict[Any, tuple], torch.Tensor] | None:
-        """Adds this minibatch's critic gradients, G per parameter (one, or one per task for PCGrad),
-        weighted by their rows `weights` [G], to the epoch's sums. At the epoch's last minibatch:
-        ({param ref: its G weighted-mean gradients, None where none reached it}, the [G] summed
-        weights); before it, None.
-
-        The weighted mean of the minibatches' mean gradients is the gradient of the mean over all
-        the epoch's rows: one critic step per epoch, as the authors' full-batch fit takes.
-        """
-        grad_sum = self._critic_grad_sum.setdefault(module_id, {})
-        for ref, of_group in grads.items():
-            sums = grad_sum.setdefault(ref, [None] * len(of_group))
-            for g, grad in enumerate(of_group):
-                if grad is not None:
-                    sums[g] = weights[g] * grad if sums[g] is None else sums[g] + weights[g] * grad
-        self._critic_weight_sum[module_id] = self._critic_weight_sum.get(module_id, 0.0) + weights
-        if not self._critic_minibatch[module_id][1]:
-            return None
-        total = self._critic_weight_sum.pop(module_id)  # [G]
-        means = {
-            ref: tuple(None if s is None else s / total[g].clamp_min(1e-12) for g, s in enumerate(sums))
-            for ref, sums in self._critic_grad_sum.pop(module_id).items()
-        }
-        return means, total
 
     def _average_over_learners(self, grads: dict) -> dict:
         """With several learners, the gradients of the networks this minibatch trains, averaged
@@ -457,14 +514,8 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
                 if name not in self._trained_optimizers[module_id]:
                     continue
                 task_grads = {ref: by_ref[ref] for ref in self._optimizer_parameters[optim]}
-                if name == "critic" and self.config.critic_full_batch:
-                    # The projection of the epoch's per-task gradients, as the authors' PCGrad critic.
-                    held = self._hold_critic_gradients(module_id, task_grads, self._task_rows[module_id])
-                    if held is not None:
-                        grads.update(self._pcgrad_network(held[0], held[1] > 0))
-                else:
-                    grads.update(self._pcgrad_network(task_grads, present))
-        self._task_losses, self._task_present, self._task_rows = {}, {}, {}
+                grads.update(self._pcgrad_network(task_grads, present))
+        self._task_losses, self._task_present = {}, {}
         return grads
 
     def _pcgrad_network(self, task_grads: dict[Any, tuple], present: torch.Tensor) -> dict[Any, torch.Tensor]:
