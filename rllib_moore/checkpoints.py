@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import json
+import logging
 import pickle
 from dataclasses import dataclass
 from pathlib import Path
 
+from rllib_moore.analysis.results import FINAL_EVALUATION_FILE
 from rllib_moore.errors import UsageError
 from rllib_moore.modules.transfer import MODULE_PATH
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass
@@ -72,3 +77,44 @@ def load_policy(path: str | Path) -> CheckpointPolicy:
         raise UsageError(f"'{path}' has no module at {'/'.join(MODULE_PATH)}; pass a checkpoint written by rllib-moore")
     module = RLModule.from_checkpoint(str(module_dir))
     return CheckpointPolicy(module=module, config=config, path=Path(path))
+
+
+def final_evaluation_row(checkpoint_dir: str | Path, training_iteration: int, env_steps: int) -> dict:
+    """The evaluation of a checkpoint's weights as a result row: the run's own protocol, episodes
+    and evaluation seed, placed at `env_steps` (the checkpoint's num_env_steps_sampled_lifetime)."""
+    policy = load_policy(checkpoint_dir)
+    cfg = policy.config
+    results = policy.evaluate(seed=cfg.seed or 0, protocol=getattr(cfg, "eval_protocol", "paper"))
+    return {"training_iteration": training_iteration, "num_env_steps_sampled_lifetime": env_steps,
+            "evaluation": {"env_runners": results, "weights_env_steps": env_steps}}
+
+
+def write_final_evaluation(trial) -> None:
+    """Evaluates an ended Tune trial's final weights (from its checkpoint at end) into
+    <trial>/final_evaluation.json, if its evaluations ran in parallel to training: those evaluate
+    each iteration's starting weights, so nothing else evaluates the last ones."""
+    config, last = trial.config, trial.last_result or {}
+    if not (config.get("evaluation_parallel_to_training") and config.get("evaluation_interval")):
+        return  # the last row's evaluation already ran on the final weights
+    saved = trial.latest_checkpoint_result
+    if saved is None or saved.metrics.get("training_iteration") != last.get("training_iteration"):
+        logger.warning("trial %s: no checkpoint of its final weights, so they are not evaluated; "
+                       "train with --checkpoint-at-end", trial.trial_id)
+        return
+    with saved.checkpoint.as_directory() as checkpoint_dir:
+        row = final_evaluation_row(checkpoint_dir, last["training_iteration"], last["num_env_steps_sampled_lifetime"])
+    path = f"{trial.storage.trial_fs_path}/{FINAL_EVALUATION_FILE}"
+    with trial.storage.storage_filesystem.open_output_stream(path) as f:
+        f.write(json.dumps(row).encode())
+
+
+def final_evaluation_callback():
+    """A Tune callback that runs write_final_evaluation as each trial ends (ray.tune imported here:
+    it takes seconds, and reading checkpoints or results needs none of it)."""
+    from ray.tune import Callback
+
+    class FinalEvaluation(Callback):
+        def on_trial_complete(self, iteration: int, trials: list, trial, **info) -> None:
+            write_final_evaluation(trial)
+
+    return FinalEvaluation()

@@ -53,6 +53,7 @@ def train(args: argparse.Namespace) -> int:
     from ray import tune
 
     from rllib_moore.algorithms import ALGORITHMS
+    from rllib_moore.checkpoints import final_evaluation_callback
     from rllib_moore.envs import register_envs
 
     ray.init(  # "local": a new instance, even where `ray start` left a cluster on this machine
@@ -70,7 +71,7 @@ def train(args: argparse.Namespace) -> int:
             storage_path=str(storage),
             stop=spec.get("stop", {}),
             checkpoint_config=checkpoint_config(spec, args),
-            callbacks=[_make_progress_printer()()],
+            callbacks=[_make_progress_printer()(), final_evaluation_callback()],
             verbose=1 if args.verbose > 0 else 0,
         )
         exp_path = str(storage / name)

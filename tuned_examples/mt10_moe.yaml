@@ -9,6 +9,8 @@ mt10-moe:
   env: metaworld/MT10-rand
   stop:
     num_env_steps_sampled_lifetime: 20000000
+  checkpoint_config:
+    checkpoint_at_end: true  # the final weights, evaluated when the run ends (README, Result keys)
   config:
     seed: 0
     # The 50 goal/object variations of every task follow the seed (each run its own, as the

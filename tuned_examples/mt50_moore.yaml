@@ -9,6 +9,8 @@ mt50-moore:
   env: metaworld/MT50-rand
   stop:
     num_env_steps_sampled_lifetime: 100000000
+  checkpoint_config:
+    checkpoint_at_end: true  # the final weights, evaluated when the run ends (README, Result keys)
   config:
     seed: 0
     # The 50 goal/object variations of every task follow the seed (each run its own, as the

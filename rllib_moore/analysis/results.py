@@ -17,6 +17,9 @@ from rllib_moore.errors import UsageError
 X_KEY = "num_env_steps_sampled_lifetime"
 # An evaluation's x: the env steps of the weights it evaluated (older runs lack it: X_KEY).
 EVAL_X_KEY = "evaluation/weights_env_steps"
+# <trial>/final_evaluation.json: the evaluation of a trial's final weights, one result row
+# (written by rllib_moore.checkpoints.write_final_evaluation when a trial ends).
+FINAL_EVALUATION_FILE = "final_evaluation.json"
 SUCCESS_KEY = "evaluation/env_runners/success_rate_mean"
 RETURN_KEY = "evaluation/env_runners/episode_return_mean"
 
@@ -105,6 +108,9 @@ def load_trials(results_dir: str | Path) -> list[Trial]:
         if not params.is_file():
             raise UsageError(f"trial '{result_file.parent}' has no params.json; pass a directory written by `rllib train file`")
         rows = read_rows(result_file)
+        final = result_file.with_name(FINAL_EVALUATION_FILE)  # the final weights' evaluation: a last row
+        if rows and final.is_file():
+            rows.append(flatten(json.loads(final.read_text())))
         if rows:
             trials.append(Trial(result_file.parent, json.loads(params.read_text()), rows))
     if not trials:
