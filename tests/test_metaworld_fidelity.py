@@ -1,6 +1,7 @@
-"""Where the Meta-World path follows the authors' code (docs/authors_settings.md, Details found in
-the authors' code): the actor's warm-up, Xavier heads, initial_alpha, per-seed goal variations,
-the reward version; each with the old behaviour still reachable."""
+"""Where the Meta-World path follows the authors' code: the actor's warm-up, Xavier heads,
+initial_alpha, per-seed goal variations, the reward version, the evaluated weights' env steps;
+each with the old behaviour still reachable. The facts' sources:
+docs/authors_settings.md, Details found in the authors' code."""
 
 from __future__ import annotations
 
