@@ -42,6 +42,7 @@ from rllib_moore.algorithms.common import MultiTaskConfigMixin, balance_envs, se
 from rllib_moore.algorithms.distributed import (
     average_over_learners, broadcast_from_first_learner, max_over_learners, num_learner_processes, sum_over_learners,
 )
+from rllib_moore.algorithms.evaluation import EvaluatedWeightsSteps
 from rllib_moore.algorithms.guards import NonFiniteUpdateGuard
 from rllib_moore.algorithms.pcgrad import pcgrad_mean
 from rllib_moore.envs.multitask import OBS, TASK_ID, task_set_of
@@ -541,7 +542,7 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
         return {ref: chunk.view_as(p) for ref, p, chunk in zip(reached, params, chunks)}
 
 
-class MTPPO(PPO):
+class MTPPO(EvaluatedWeightsSteps, PPO):
     """PPO with MTPPOConfig's defaults and learner."""
 
     @classmethod
