@@ -121,8 +121,8 @@ def test_initial_alpha_sets_every_tasks_temperature():
     from test_mtsac import as_batch, fake_transitions  # the replay's batch layout
 
     results = learner.update(batch=as_batch(fake_transitions(10, 8)), minibatch_size=80, num_epochs=1)
-    alpha_mean = results[DEFAULT_MODULE_ID]["alpha_mean"]
-    assert float(getattr(alpha_mean, "peek", lambda: alpha_mean)()) == pytest.approx(0.2, rel=1e-5)  # the first update's alpha
+    alpha_mean = results[DEFAULT_MODULE_ID]["alpha_mean"].peek()  # a learner's own results are Stats
+    assert alpha_mean == pytest.approx(0.2, rel=1e-5)  # the first update's loss used alpha = 0.2
 
 
 # -- 4. goal variations per seed ------------------------------------------------------------------
