@@ -136,6 +136,9 @@ def test_check_records_a_failing_or_overrunning_part_and_goes_on(tmp_path):
     runner.run("fails", fails, hard_s=10)
     runner.run("overruns", overruns, hard_s=0.2)
     runner.run("works", lambda: {"value": 1}, hard_s=10)
+    late = check.Check(tmp_path / "late.json", budget_scale=1.0, total_s=check.MIN_PART_S - 1)
+    late.run("late", lambda: {"value": 1}, hard_s=10)
+    assert json.loads((tmp_path / "late.json").read_text())["parts"]["late"]["error"].startswith("PartTimeout: not started")
     parts = json.loads(out.read_text())["parts"]
     assert parts["fails"]["error"].startswith("ValueError: no replay (")
     assert parts["overruns"]["error"].startswith("PartTimeout") and parts["overruns"]["part_wall_s"] < 2

@@ -40,8 +40,11 @@ REPO = Path(__file__).resolve().parents[2]
 BUNDLE_MANIFEST = REPO / "benchmarks" / "gpu" / "bundle" / "manifest.json"
 EXTRA_PACKAGES = ("pygame-ce", "pydantic", "dm-tree", "tensorboardX", "pandas", "pyarrow", "scipy")
 
-# Seconds each part may take (x --budget-scale); the whole stays under 8 minutes with start-up.
+# Seconds each part may take (x --budget-scale), and the whole run (a part starts only with what is
+# left of it, and none with under MIN_PART_S): the check stays under 8 minutes with start-up.
 PART_BUDGET_S = {"mt10_update": 150, "host_syncs": 40, "mt10_train": 110, "mt3_iteration": 110}
+TOTAL_BUDGET_S = 450
+MIN_PART_S = 20
 MT10 = "metaworld/MT10-rand"
 MT3_FILE = REPO / "tuned_examples" / "minigrid_mt3_moore.yaml"
 PRECISIONS = ("fp32", "bf16")
@@ -77,6 +80,11 @@ def synchronize() -> None:
         torch.cuda.synchronize()
 
 
+def precision_of(cfg) -> str:
+    """The learner precision a config trains with (fp32 where the setting does not exist yet)."""
+    return getattr(cfg, "learner_precision", "fp32")
+
+
 def precision_is_a_setting() -> bool:
     """Whether MTSACConfig has a `learner_precision` setting (else bf16 is autocast around the update)."""
     from rllib_moore.algorithms import MTSACConfig
@@ -96,15 +104,17 @@ def known_settings(cfg, settings: dict) -> dict:
     return {k: v for k, v in settings.items() if hasattr(cfg, k)}
 
 
-def mt10_config(precision: str, threads: int, **settings):
-    """MT10-rand MOORE-SAC (k=4, multi-head), sampling in the driver, no evaluation, learner on the GPU."""
+def mt10_config(precision: str | None, threads: int, **settings):
+    """MT10-rand MOORE-SAC (k=4, multi-head), sampling in the driver, no evaluation, learner on the GPU;
+    precision None keeps the config's default."""
     from rllib_moore.algorithms import MTSACConfig
 
     cfg = MTSACConfig().environment(MT10).rl_module(
         model_config={"method": "moore", "num_experts": 4, "heads": "multi"})
+    precision_setting = {} if precision is None else {"learner_precision": precision}
     cfg.update_from_dict(known_settings(cfg, {
         "learner_num_threads": threads, "num_gpus_per_learner": 1 if torch.cuda.is_available() else 0,
-        "seed": 0, "learner_precision": precision, **settings}))
+        "seed": 0, **precision_setting, **settings}))
     cfg.env_runners(num_env_runners=0).evaluation(evaluation_interval=None)
     cfg.validate()
     return cfg
@@ -229,9 +239,10 @@ def part_host_syncs(kit: Callable[[], MT10Updates], updates: int) -> dict:
 
 
 def part_mt10_train(budget_s: float, threads: int, steps_per_iteration: int, iterations: int) -> dict:
-    """A short MT10 MOORE-SAC run: env steps/s and updates/s per iteration (updates from iteration 2)."""
+    """A short MT10 MOORE-SAC run in the config's default precision: env steps/s and updates/s per
+    iteration (updates from iteration 2)."""
     start = time.perf_counter()
-    cfg = mt10_config("fp32", threads, steps_per_iteration=steps_per_iteration,
+    cfg = mt10_config(None, threads, steps_per_iteration=steps_per_iteration,
                       learning_starts_per_task=steps_per_iteration, actor_warmup_per_task=steps_per_iteration)
     algo = cfg.build_algo()
     built_s = time.perf_counter() - start
@@ -250,7 +261,7 @@ def part_mt10_train(budget_s: float, threads: int, steps_per_iteration: int, ite
         algo.stop()
     env_steps = steps_per_iteration * 10
     trained = its[1:]  # iteration 1 fills the buffers to learning_starts (no updates)
-    record = {"learner_device": learner_device, "steps_per_iteration": steps_per_iteration,
+    record = {"learner_device": learner_device, "learner_precision": precision_of(cfg), "steps_per_iteration": steps_per_iteration,
               "env_steps_per_iteration": env_steps, "build_s": built_s, "iterations": its}
     if trained:
         wall = sum(i["wall_s"] for i in trained)
@@ -283,22 +294,24 @@ def part_mt3_iteration(iterations: int, num_cpus: int) -> dict:
     finally:
         learner_device = str(algo.learner_group._learner._device) if algo.learner_group.is_local else "remote"
         algo.stop()
-    return {"experiment": name, "learner_device": learner_device, "num_env_runners": config.num_env_runners,
+    return {"experiment": name, "learner_device": learner_device, "learner_precision": precision_of(config),
+            "num_env_runners": config.num_env_runners,
             "build_s": built_s, "iterations": its}
 
 
 class Check:
     """Runs the parts in order, each guarded, and rewrites the JSON after each one."""
 
-    def __init__(self, out: Path, budget_scale: float):
+    def __init__(self, out: Path, budget_scale: float, total_s: float = TOTAL_BUDGET_S):
         self.out = out
         self.budget_scale = budget_scale
         self.started = time.perf_counter()
+        self.deadline = self.started + total_s
         self.record: dict = {"check": "benchmarks/gpu/check.py", "parts": {}}
 
     def budget(self, part: str) -> float:
-        """Seconds `part` may take."""
-        return PART_BUDGET_S[part] * self.budget_scale
+        """Seconds `part` may take: its own budget, or what is left of the whole run's."""
+        return min(PART_BUDGET_S[part] * self.budget_scale, self.deadline - time.perf_counter())
 
     def write(self) -> None:
         """Rewrite the JSON with what is measured so far."""
@@ -309,8 +322,11 @@ class Check:
     def run(self, name: str, fn: Callable[[], dict], hard_s: float) -> None:
         """Run one part under a hard limit; its result or its one-line error goes into the JSON."""
         t0 = time.perf_counter()
+        left = self.deadline - t0
         try:
-            with hard_limit(hard_s):
+            if left < MIN_PART_S:
+                raise PartTimeout(f"not started: {left:.0f} s left of the run's {TOTAL_BUDGET_S} s")
+            with hard_limit(min(hard_s, left)):
                 result = fn()
         except Exception as error:  # noqa: BLE001 - a part's failure is recorded, the rest go on
             last = traceback.extract_tb(error.__traceback__)[-1]
@@ -330,6 +346,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path(os.environ.get("OUT", ".")) / "gpu_check.json")
     parser.add_argument("--parts", default="mt10_update,host_syncs,mt10_train,mt3_iteration")
     parser.add_argument("--budget-scale", type=float, default=1.0, help="multiplies every part's time budget")
+    parser.add_argument("--total-s", type=float, default=TOTAL_BUDGET_S, help="the whole run's time budget")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: min(8, cpus))")
     parser.add_argument("--rounds", type=int, default=7, help="mt10_update: interleaved fp32/bf16 rounds")
     parser.add_argument("--updates-per-call", type=int, default=10)
@@ -343,7 +360,7 @@ def main() -> None:
     cpus = os.cpu_count() or 1
     threads = args.threads or min(8, cpus)
     torch.set_num_threads(threads)
-    check = Check(args.out, args.budget_scale)
+    check = Check(args.out, args.budget_scale, args.total_s)
     check.run("environment", part_environment, 60)
 
     import ray
@@ -378,7 +395,7 @@ def main() -> None:
     for name in wanted:
         if name == "mt10_train" and kit_cache:  # free the update kit's algorithms first
             kit_cache.pop().stop()
-        check.run(name, parts[name], hard_s=check.budget(name) * 1.5)
+        check.run(name, parts[name], hard_s=PART_BUDGET_S[name] * args.budget_scale * 1.5)
     if kit_cache:
         kit_cache.pop().stop()
     ray.shutdown()

@@ -4,8 +4,8 @@
 #   bash benchmarks/gpu/run_check.sh [check.py arguments]
 #
 # Environment: PYTHON (the interpreter that has torch; default python3), BUNDLE (default
-# benchmarks/gpu/bundle), VENV (default /tmp/gpu-kit-venv), OUT (where gpu_check.json and
-# install.log go; the device tool sets it). No registry is used: pip runs with --no-index and no
+# benchmarks/gpu/bundle), VENV (default /tmp/gpu-kit-venv), OUT (where gpu_check.json,
+# install.log and check.log go; the device tool sets it). No registry is used: pip runs with --no-index and no
 # config files. The venv sees the base interpreter's packages (pip and setuptools too) through a
 # .pth file: a venv made with --system-site-packages from an interpreter that is itself a venv (as
 # on the GPU image) would see the wrong ones.
@@ -35,4 +35,5 @@ fi
 "$VENV/bin/python" -m pip check >>"$LOG" 2>&1 || echo "pip check found conflicts (see $LOG)"
 echo "install: $(( $(date +%s) - start )) s"
 
-"$VENV/bin/python" benchmarks/gpu/check.py --out "$OUT/gpu_check.json" "$@"
+# check.py keeps itself under 8 minutes; timeout is the backstop (the JSON is rewritten after each part).
+timeout -k 10 500 "$VENV/bin/python" benchmarks/gpu/check.py --out "$OUT/gpu_check.json" "$@" 2>&1 | tee "$OUT/check.log"
