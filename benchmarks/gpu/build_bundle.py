@@ -11,7 +11,8 @@ with `pip download --no-deps`, and repacks the wheels that are too big (REPACKS)
 dashboard's web client and Serve/LLM, its binaries stripped of symbols; Meta-World's textures replaced by
 one-colour images of the same size and mode (rendering only: the physics and observations are the
 same); pygame-ce without docs, examples and tests; PyOpenGL without Windows DLLs. Each repacked wheel
-gets a RECORD that pip accepts and a `REPACKED.txt` in its dist-info saying what was removed.
+gets a RECORD that pip accepts and a `REPACKED.txt` in its dist-info saying what was removed; its
+members of 1 MiB or more are LZMA-compressed (pip reads them; --deflate-only to avoid).
 It writes the wheels and `manifest.json` (each file's size and sha256) to `--out`, which git ignores.
 """
 
