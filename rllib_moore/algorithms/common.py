@@ -8,7 +8,7 @@ from rllib_moore.algorithms.callbacks import PerTaskMetricsCallback
 from rllib_moore.algorithms.checks import check_config_dict
 from rllib_moore.algorithms.env_runner import MultiTaskEnvRunner
 from rllib_moore.algorithms.evaluation import evaluate_per_task
-from rllib_moore.envs.multitask import task_set_of
+from rllib_moore.envs.multitask import TASK_SET_BUILDERS, register_task_set, task_set_of
 
 
 class MultiTaskConfigMixin:
@@ -47,6 +47,12 @@ def set_multitask_defaults(config: AlgorithmConfig) -> None:
     # True turns RLlib's own check off: it tests every parameter's gradient with a host sync
     # before each optimiser step. Our guard (algorithms/guards.py) skips such steps without one.
     config.torch_skip_nan_gradients = True
+
+
+def register_env_of(config: AlgorithmConfig) -> None:
+    """Registers the config's task set with Tune, so no user has to call register_envs() first."""
+    if config.env in TASK_SET_BUILDERS:
+        register_task_set(config.env)
 
 
 def balance_envs(config: AlgorithmConfig) -> int:

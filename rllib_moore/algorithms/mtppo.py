@@ -38,7 +38,7 @@ from ray.rllib.utils.numpy import convert_to_numpy
 from ray.rllib.utils.postprocessing.value_predictions import compute_value_targets
 
 from rllib_moore.algorithms.checks import check_config
-from rllib_moore.algorithms.common import MultiTaskConfigMixin, balance_envs, set_multitask_defaults
+from rllib_moore.algorithms.common import MultiTaskConfigMixin, balance_envs, register_env_of, set_multitask_defaults
 from rllib_moore.algorithms.distributed import (
     average_over_learners, broadcast_from_first_learner, max_over_learners, num_learner_processes, sum_over_learners,
 )
@@ -108,6 +108,7 @@ class MTPPOConfig(MultiTaskConfigMixin, PPOConfig):
     @override(PPOConfig)
     def validate(self) -> None:
         check_config(self)  # every setting's type and range, model_config and env_config
+        register_env_of(self)  # the task set needs no register_envs() call
         # Derive the batch sizes from the task count: equal samples per task.
         if self.env is not None and not self.in_evaluation:
             n = balance_envs(self)

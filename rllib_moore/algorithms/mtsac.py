@@ -41,7 +41,7 @@ from ray.rllib.utils.metrics import (
 )
 
 from rllib_moore.algorithms.checks import check_config
-from rllib_moore.algorithms.common import MultiTaskConfigMixin, balance_envs, set_multitask_defaults
+from rllib_moore.algorithms.common import MultiTaskConfigMixin, balance_envs, register_env_of, set_multitask_defaults
 from rllib_moore.algorithms.evaluation import EvaluatedWeightsSteps
 from rllib_moore.algorithms.guards import NonFiniteUpdateGuard
 from rllib_moore.algorithms.replay import TaskBalancedReplay
@@ -118,6 +118,7 @@ class MTSACConfig(MultiTaskConfigMixin, SACConfig):
     @override(SACConfig)
     def validate(self) -> None:
         check_config(self)  # every setting's type and range, model_config and env_config
+        register_env_of(self)  # the task set needs no register_envs() call
         env_config = with_trial_seed(self.env, dict(self.env_config or {}), self.seed)  # the creator's seed
         if env_config != (self.env_config or {}):
             self.env_config = env_config

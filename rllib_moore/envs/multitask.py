@@ -228,7 +228,12 @@ def make_multitask_env(config: dict, task_set_name: str) -> gym.Env:
 
 def register_envs() -> None:
     """tune.register_env every task set under its name (e.g. "minigrid/MT3")."""
+    for name in TASK_SET_BUILDERS:
+        register_task_set(name)
+
+
+def register_task_set(name: str) -> None:
+    """tune.register_env one task set (MTPPOConfig / MTSACConfig.validate() do it for their env)."""
     from ray import tune
 
-    for name in TASK_SET_BUILDERS:
-        tune.register_env(name, lambda config, name=name: make_multitask_env(config, name))
+    tune.register_env(name, lambda config: make_multitask_env(config, name))
