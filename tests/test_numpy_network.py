@@ -99,7 +99,7 @@ def test_every_new_snapshot_is_checked(minigrid_space):
     assert actor.numpy_forward(3) is snapshot  # no write: the same snapshot, not probed again
     with torch.no_grad():
         actor.head.biases[0].add_(1.0)  # a weight sync writes the parameters in place
-    object.__setattr__(actor, "fast", never_within)  # the next snapshot's probe cannot pass
+    actor.fast = never_within  # the next snapshot's probe cannot pass
     with pytest.raises(RuntimeError, match="numpy_inference: false"):
         actor.numpy_forward(3)
 

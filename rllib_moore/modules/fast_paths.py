@@ -83,7 +83,7 @@ class FastPaths:
     @classmethod
     def none(cls) -> "FastPaths":
         """No fast path at all: the plain forward everywhere."""
-        return cls(**{f.name: False for f in fields(cls) if f.type == "bool"})
+        return cls(**{f.name: False for f in fields(cls) if isinstance(f.default, bool)})
 
 
 class ConvPaths:

@@ -19,12 +19,16 @@ the d features, and the head's first weight is permuted to match.
 from __future__ import annotations
 
 import weakref
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from rllib_moore.modules.experts import ConvExperts
 from rllib_moore.modules.heads import MultiHead, SingleHead
+
+if TYPE_CHECKING:
+    from rllib_moore.modules.fast_paths import FastPaths
 
 GS_EPS = 1e-8  # as rllib_moore.modules.gram_schmidt: norms are sqrt(max(||v||^2, eps^2))
 PROBE_CODES = 11  # probe observations: integer codes 0..10 (MiniGrid's object, colour and state codes)
@@ -33,7 +37,7 @@ PROBE_CODES = 11  # probe observations: integer codes 0..10 (MiniGrid's object, 
 class NumpyNetwork:
     """The no-grad forward of a MooreNetwork with ConvExperts: [B, 3, H, W], [B] -> [B, out]."""
 
-    def __init__(self, net: torch.nn.Module, fast):
+    def __init__(self, net: torch.nn.Module, fast: FastPaths):
         """A snapshot of net's weights; `fast` (a FastPaths) gives the batch sizes of its kernel choices."""
         k = net.cfg.k
         self.source_parameters = list(net.parameters())
@@ -205,7 +209,7 @@ def _numpy(p: torch.Tensor) -> np.ndarray:
 _snapshots: "weakref.WeakKeyDictionary[torch.nn.Module, NumpyNetwork]" = weakref.WeakKeyDictionary()
 
 
-def numpy_snapshot(net: torch.nn.Module, fast) -> NumpyNetwork | None:
+def numpy_snapshot(net: torch.nn.Module, fast: FastPaths) -> NumpyNetwork | None:
     """A NumpyNetwork of net's current weights, checked against net's torch forward on a probe
     batch when it is taken (again after any parameter was written), or None off the CPU.
 
