@@ -569,7 +569,7 @@ def test_bad_task_encoder_init(minigrid_space):
 
 @pytest.mark.parametrize("flag", ["compiled_mixing", "numpy_inference", "distinct_inputs"])
 def test_bad_flag(minigrid_space, flag):
-    with pytest.raises(ValueError, match=f"{flag}='yes' is invalid; use true or false"):
+    with pytest.raises(ValueError, match=f"{flag}: 'yes' is invalid; use true or false"):
         build(minigrid_space, **{flag: "yes"})
 
 
