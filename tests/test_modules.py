@@ -15,7 +15,7 @@ from rllib_moore.modules.config import SINGLE_EXPERT_METHODS
 from rllib_moore.modules.experts import ConvExperts, MLPExperts
 from rllib_moore.modules.heads import MultiHead, SingleHead
 
-METHODS = ("moore", "moe", "mtppo")
+METHODS = ("moore", "moe", "single_expert")
 HEADS = ("multi", "single")
 NUM_ACTIONS = 7
 B = 12
@@ -101,7 +101,7 @@ def test_forward_shapes_vector(vector_space, method, heads):
     batch = vector_batch()
     assert module.forward_train(batch)[Columns.ACTION_DIST_INPUTS].shape == (B, NUM_ACTIONS)
     assert module.compute_values(batch).shape == (B,)
-    k = 1 if method == "mtppo" else K
+    k = 1 if method == "single_expert" else K
     assert module.actor.expert_representations(batch["obs"]["obs"]).shape == (B, k, 400)
 
 
@@ -110,7 +110,7 @@ def test_experts_and_task_encoder(minigrid_space, method):
     module = build(minigrid_space, method=method, num_experts=K)
     x = image_batch()["obs"]["obs"]
     for net in (module.actor, module.critic):
-        if method == "mtppo":
+        if method == "single_expert":
             assert net.task_encoder is None
             assert net.experts.num_experts == 1
             assert net.expert_representations(x).shape == (B, 1, 1024)
@@ -125,7 +125,7 @@ def test_experts_and_task_encoder(minigrid_space, method):
 
 
 def test_mtppo_ignores_num_experts(minigrid_space):
-    module = build(minigrid_space, method="mtppo", num_experts=5)
+    module = build(minigrid_space, method="single_expert", num_experts=5)
     assert module.actor.experts.num_experts == 1 and module.actor.task_encoder is None
 
 
@@ -212,7 +212,7 @@ def _head_grads(heads: MultiHead) -> list[bool]:
             for t in range(heads.num_tasks)]
 
 
-@pytest.mark.parametrize("method", ["moore", "moe", "mtppo"])
+@pytest.mark.parametrize("method", ["moore", "moe", "single_expert"])
 @pytest.mark.parametrize("task", [0, 1])
 def test_multi_head_gradient_only_from_own_task(minigrid_space, method, task):
     module = build(minigrid_space, method=method, heads="multi", num_experts=K)

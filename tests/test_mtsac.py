@@ -158,8 +158,8 @@ def test_target_networks_follow_with_tau(learner):
 
 
 def test_mtsac_baseline_concatenates_the_task_id_to_the_state():
-    cfg = small_config(method="mtsac")
-    cfg.rl_module(model_config={"method": "mtsac", "heads": "single", "task_id_in_input": True})
+    cfg = small_config(method="single_expert")
+    cfg.rl_module(model_config={"method": "single_expert", "heads": "single", "task_id_in_input": True})
     cfg.validate()
     module = cfg.get_rl_module_spec(env=get_task_set("metaworld/MT10-rand").make(0)).build()
     assert module.actor.experts.num_experts == 1 and module.actor.task_encoder is None
