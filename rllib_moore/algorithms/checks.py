@@ -52,6 +52,7 @@ COMMON_RULES: dict[str, Rule] = {
     "eval_episodes_per_task": integer(1),
     "eval_envs_per_task": integer(1) | NONE,
     "learner_num_threads": integer(1) | NONE,
+    "learner_precision": choice("fp32", "bf16"),
     "max_consecutive_nonfinite_updates": integer(0),
 }
 

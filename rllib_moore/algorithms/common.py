@@ -41,6 +41,10 @@ def set_multitask_defaults(config: AlgorithmConfig) -> None:
     # Torch threads of the learner's process (None: leave torch's setting). Tune gives a
     # trial's process OMP_NUM_THREADS=1; the tuned examples ask for the machine's cores.
     config.learner_num_threads = None
+    # The learner's network forward passes: "fp32", or "bf16" (autocast: the experts' matmuls and
+    # convolutions in bfloat16; weights, optimiser, losses, heads, Gram-Schmidt in float32;
+    # rllib_moore/modules/precision.py). fp32 until bf16's learning comparison is done (README "Speed").
+    config.learner_precision = "fp32"
     # Updates with a non-finite loss or gradient are skipped and counted (learners/
     # __all_modules__/num_nonfinite_updates); this many in a row stop the run (0: never).
     config.max_consecutive_nonfinite_updates = 20

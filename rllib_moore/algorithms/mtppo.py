@@ -45,8 +45,10 @@ from rllib_moore.algorithms.distributed import (
 from rllib_moore.algorithms.evaluation import EvaluatedWeightsSteps
 from rllib_moore.algorithms.guards import NonFiniteUpdateGuard
 from rllib_moore.algorithms.pcgrad import pcgrad_mean
+from rllib_moore.algorithms.precision import MixedPrecisionLearner
 from rllib_moore.envs.multitask import OBS, TASK_ID, task_set_of
 from rllib_moore.modules.network import MooreNetwork
+from rllib_moore.modules.precision import float32_under_autocast
 from rllib_moore.modules.ppo_module import MoorePPOTorchRLModule
 
 
@@ -98,6 +100,7 @@ class MTPPOConfig(MultiTaskConfigMixin, PPOConfig):
         eval_episodes_per_task: int | None = None,
         pcgrad: bool | None = None,
         cosine_loss_coeff: float | None = None,
+        learner_precision: str | None = None,
     ) -> "MTPPOConfig":
         """Sets the multi-task settings (None keeps the current value)."""
         for name, value in dict(locals()).items():
@@ -189,6 +192,7 @@ def rows_per_task(task: torch.Tensor, weight: torch.Tensor, num_tasks: int) -> t
     return weight.new_zeros(num_tasks).index_add_(0, task, weight)
 
 
+@float32_under_autocast
 def expert_cosine_similarity(u: torch.Tensor) -> torch.Tensor:
     """Mean |cos| over the k(k-1)/2 pairs of expert outputs u [B, k, d] -> [B] (0 for k = 1).
 
@@ -227,7 +231,7 @@ def _accumulate(total: torch.Tensor | None, grad: torch.Tensor | None, param: to
     return total.add_(grad)
 
 
-class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
+class MTPPOTorchLearner(MixedPrecisionLearner, NonFiniteUpdateGuard, PPOTorchLearner):
     """PPO loss with a separate actor/critic optimiser and a critic trained for fewer epochs;
     optionally PCGrad over the per-task losses and the cosine regulariser.
 
@@ -362,11 +366,14 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
         chunk = config.minibatch_size or len(mask)
         for start in range(0, len(mask), chunk):
             rows, w, g = batch[start:start + chunk], weight[start:start + chunk], group[start:start + chunk]
-            vf_rows = (module.compute_values(rows) - rows[Postprocessing.VALUE_TARGETS]) ** 2  # [B]
+            with self.forward_precision():
+                values = module.compute_values(rows)  # [B]
+            vf_rows = (values - rows[Postprocessing.VALUE_TARGETS]) ** 2  # [B]
             row_loss = config.vf_loss_coeff * vf_rows
             vf.append(vf_rows.detach())
             if config.cosine_loss_coeff:
-                cos_rows = _expert_cosine_rows(module.critic, rows)  # [B]
+                with self.forward_precision():
+                    cos_rows = _expert_cosine_rows(module.critic, rows)  # [B]
                 row_loss = row_loss + config.cosine_loss_coeff * cos_rows
                 cos.append(cos_rows.detach())
             for t in range(groups):
@@ -420,7 +427,9 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
         vf_rows = None
         if self._critic_rows_left.get(module_id, 0) > 0:
             self._critic_rows_left[module_id] -= len(adv)
-            vf_rows = (module.compute_values(batch) - batch[Postprocessing.VALUE_TARGETS]) ** 2
+            with self.forward_precision():
+                values = module.compute_values(batch)  # [B]
+            vf_rows = (values - batch[Postprocessing.VALUE_TARGETS]) ** 2
             nets.append(module.critic)
             self._trained_optimizers[module_id].append("critic")
             self.metrics.log_value((module_id, "vf_loss"), mean(vf_rows), window=1)
@@ -428,7 +437,8 @@ class MTPPOTorchLearner(NonFiniteUpdateGuard, PPOTorchLearner):
         # The cosine regulariser of every network that trains now (one more pass of its experts).
         cos_rows = None
         if config.cosine_loss_coeff:
-            cos_rows = sum(_expert_cosine_rows(net, batch) for net in nets)
+            with self.forward_precision():
+                cos_rows = sum(_expert_cosine_rows(net, batch) for net in nets)
             self.metrics.log_value((module_id, "cosine_loss"), mean(cos_rows), window=1)
 
         def reduced_loss(reduce: Callable[[torch.Tensor], torch.Tensor]) -> torch.Tensor:

@@ -44,6 +44,7 @@ from rllib_moore.algorithms.checks import check_config
 from rllib_moore.algorithms.common import MultiTaskConfigMixin, balance_envs, register_env_of, set_multitask_defaults
 from rllib_moore.algorithms.evaluation import EvaluatedWeightsSteps
 from rllib_moore.algorithms.guards import NonFiniteUpdateGuard
+from rllib_moore.algorithms.precision import MixedPrecisionLearner
 from rllib_moore.algorithms.replay import TaskBalancedReplay
 from rllib_moore.envs.multitask import TASK_ID, task_set_of, with_trial_seed
 from rllib_moore.modules import sac_module as out
@@ -108,6 +109,7 @@ class MTSACConfig(MultiTaskConfigMixin, SACConfig):
         eval_envs_per_task: int | None = None,
         eval_protocol: str | None = None,
         store_replay_in_checkpoints: bool | None = None,
+        learner_precision: str | None = None,
     ) -> "MTSACConfig":
         """Sets the multi-task settings (None keeps the current value)."""
         for name, value in dict(locals()).items():
@@ -136,7 +138,7 @@ class MTSACConfig(MultiTaskConfigMixin, SACConfig):
         super().validate()
 
 
-class MTSACTorchLearner(NonFiniteUpdateGuard, TorchLearner):
+class MTSACTorchLearner(MixedPrecisionLearner, NonFiniteUpdateGuard, TorchLearner):
     """The SAC losses with a per-task temperature; targets follow with tau after every step."""
 
     @override(TorchLearner)

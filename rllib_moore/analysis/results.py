@@ -60,7 +60,7 @@ class Trial:
 
 
 def method_label(config: dict) -> str:
-    """'moore/multi', plus '+pcgrad' and '+cos' when the config turns them on."""
+    """'moore/multi', plus '+pcgrad', '+cos' and '+bf16' when the config turns them on."""
     from rllib_moore.modules.config import METHOD_ALIASES, NetworkConfig
 
     model = config.get("model_config") or {}
@@ -70,6 +70,8 @@ def method_label(config: dict) -> str:
         label += "+pcgrad"
     if (config.get("cosine_loss_coeff") or 0) > 0:
         label += "+cos"
+    if config.get("learner_precision") == "bf16":
+        label += "+bf16"
     return label
 
 

@@ -39,7 +39,7 @@ class ConvExperts(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         """obs [B, 3, 7, 7] -> expert outputs [B, k, 1024], each expert's features in (channel, y, x) order."""
-        h = self.net(obs)  # [B, 64k, H-3, W-3]
+        h = self.net(obs).float()  # [B, 64k, H-3, W-3]; float32 after a bf16 autocast (a no-op in fp32)
         return h.reshape(h.shape[0], self.num_experts, self.out_dim)
 
     def forward_native_conv(self, obs: torch.Tensor) -> torch.Tensor:
@@ -58,7 +58,7 @@ class ConvExperts(nn.Module):
             return None
         windows, index = found  # [U, C, 4, 4], [B P]
         b, _, h, w = obs.shape
-        out = self.net(windows).reshape(len(windows), -1)  # [U, 64k]: the CNN's output at a window's position
+        out = self.net(windows).float().reshape(len(windows), -1)  # [U, 64k]: the CNN's output at a window's position
         out = out.index_select(0, index)  # [B P, 64k], P = (H-3)(W-3) positions, row-major
         out = out.view(b, h - 3, w - 3, self.num_experts, 64).permute(0, 3, 4, 1, 2)  # [B, k, 64, H-3, W-3]
         return out.reshape(b, self.num_experts, self.out_dim)

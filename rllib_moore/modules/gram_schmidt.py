@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import torch
 
+from rllib_moore.modules.precision import float32_under_autocast
 
+
+@float32_under_autocast
 def gram_schmidt(u: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
     """Orthonormalise each sample's k expert outputs, expert 1 first.
 
@@ -15,6 +18,9 @@ def gram_schmidt(u: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
     Safe where the authors' code is not: the norm is taken as sqrt(max(||v||^2, eps^2)),
     so a zero or linearly dependent expert output gives finite values and finite gradients
     (a zero residual stays zero) instead of NaN.
+
+    Under a bf16 autocast (learner_precision bf16) it runs in float32 on u cast to float32: bf16
+    dot products (autocast's linalg.vecdot) leave v's rows orthogonal to ~1e-2 only.
     """
     basis: list[torch.Tensor] = []
     for u_i in u.unbind(1):  # [B, d] each; unbind's backward is one stack, not k zero-fills

@@ -5,6 +5,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from rllib_moore.modules.precision import float32_under_autocast
+
 
 def _mlp(in_dim: int, hidden: int | None, out_dim: int) -> nn.Module:
     if hidden is None:
@@ -42,6 +44,7 @@ class MultiHead(nn.Module):
         self.num_tasks = num_tasks
         self.out_dim = out_dim
 
+    @float32_under_autocast
     def forward(self, v: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
         """f_c(v): v [B, d], task_id [B] -> [B, out]; every head on every sample, then each sample's own."""
         x = v.expand(self.num_tasks, *v.shape)  # [T, B, d]
@@ -49,6 +52,7 @@ class MultiHead(nn.Module):
             x = torch.baddbmm(b, torch.tanh(x) if i else x, w)  # [T, B, out]
         return x[task_id, torch.arange(v.shape[0], device=v.device)]  # [B, out]
 
+    @float32_under_autocast
     def forward_grouped(self, v: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
         """Samples grouped by task, each group through its own head (group sizes on the host)."""
         counts = torch.bincount(task_id, minlength=self.num_tasks).tolist()
@@ -104,6 +108,7 @@ class SingleHead(nn.Module):
         self.num_tasks = num_tasks
         self.head = _mlp(in_dim + num_tasks, hidden, out_dim)
 
+    @float32_under_autocast
     def forward(self, v: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
         """v [B, d], task_id [B] -> [B, out]."""
         one_hot = nn.functional.one_hot(task_id, self.num_tasks).to(v.dtype)
