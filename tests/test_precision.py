@@ -165,3 +165,17 @@ def test_rllib_report_tells_the_precisions_apart():
     model = {"model_config": {"method": "moore", "heads": "multi"}}
     assert method_label({**model, "learner_precision": "bf16"}) == "moore/multi+bf16"
     assert method_label({**model, "learner_precision": "fp32"}) == method_label(model) == "moore/multi"
+
+
+def test_compiled_mix_keeps_gram_schmidt_float32_under_bf16():
+    """The learner's large batches run Gram-Schmidt inside the torch.compile'd mix: float32 there too."""
+    gen = torch.Generator().manual_seed(0)
+    u, w = torch.randn(300, 4, 400, generator=gen).bfloat16(), torch.randn(300, 4, generator=gen)
+    with forward_precision("bf16", "cpu"):
+        compiled = mixing.CompiledMix(min_rows=1)(u, w, True)
+        eager = mixing.mix_experts(u, w, True)
+    assert compiled.dtype == eager.dtype == torch.float32
+    assert torch.allclose(compiled, eager, atol=1e-5)
+    with forward_precision("bf16", "cpu"):
+        unguarded = torch.tanh((w.unsqueeze(-1) * gram_schmidt.__wrapped__(u)).sum(1))  # bf16 Gram-Schmidt
+    assert (unguarded.float() - eager).abs().max() > 1e-3  # what float32 inside changes
