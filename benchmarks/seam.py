@@ -30,7 +30,10 @@ import torch
 
 from timing import timed
 
+from rllib_moore.provenance import provenance  # of this checkout (the 'after' side), taken before the copies load
+
 REPO = Path(__file__).resolve().parents[1]
+PROVENANCE = provenance()
 
 
 def load(root: str) -> dict:
@@ -139,7 +142,7 @@ def main() -> None:
     views, tasks = mt3_views(copies["after"]["envs"], 6000)
     state: dict = {}
     runs = {side: workloads(copy, views, tasks, state) for side, copy in copies.items()}
-    record = {"machine": {"processor": platform.processor() or platform.machine(), "torch": torch.__version__,
+    record = {"provenance": PROVENANCE, "machine": {"processor": platform.processor() or platform.machine(), "torch": torch.__version__,
                           "threads": args.threads}, "base": args.base, "after": args.after, "workloads": {}}
     for name in runs["base"]:
         outputs = {side: runs[side][name]() for side in runs}  # warm-up (the compile), and the outputs compared

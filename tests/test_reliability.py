@@ -173,14 +173,16 @@ def test_killed_run_resumes_from_its_last_checkpoint(tmp_path, algo):
     # The finished trial did not run again.
     assert finished_result.read_text().splitlines() == finished_lines
     progress = [(trial, int(it), int(steps)) for trial, it, steps in PROGRESS.findall(out.stdout)]
-    assert progress and all(trial == "00001" for trial, _, _ in progress), out.stdout[-3000:]
+    # Under load the kill can land after trial 00001's last iteration but before Tune recorded it
+    # finished: its last recorded checkpoint is then iteration 6, and the resume has nothing to run.
+    assert (progress or resume_from == 6) and all(trial == "00001" for trial, _, _ in progress), out.stdout[-3000:]
     # The killed trial continued from its last recorded checkpoint, counters included.
     assert [it for _, it, _ in progress] == list(range(resume_from + 1, 7))
     assert [steps for _, _, steps in progress] == [it * steps_per_iter for _, it, _ in progress]
     result = json.loads(next(exp_dir.glob("*_00001_*/result.json")).read_text().splitlines()[-1])
     assert result["training_iteration"] == 6
     assert result["num_env_steps_sampled_lifetime"] == 6 * steps_per_iter
-    assert result["iterations_since_restore"] == 6 - resume_from
+    assert result["iterations_since_restore"] == (6 - resume_from if resume_from < 6 else 6)
     if algo == "mtsac":  # the replay came back with the checkpoint: 20 transitions per task an iteration
         assert result["replay_transitions_per_task"] == 6 * 20
     assert _snapshot(exp_dir) == {"00000": ("TERMINATED", 6), "00001": ("TERMINATED", 6)}
