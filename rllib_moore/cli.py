@@ -187,7 +187,8 @@ def list_things(args: argparse.Namespace) -> int:
     """Prints the task sets, methods, head kinds and algorithms."""
     from rllib_moore.algorithms import ALGORITHMS
     from rllib_moore.envs.multitask import TASK_SET_BUILDERS, get_task_set
-    from rllib_moore.modules.config import HEAD_KINDS, METHODS
+    from rllib_moore.modules.config import HEAD_KINDS
+    from rllib_moore.modules.methods import METHOD_BUILDERS
 
     print("task sets (env):")
     for name in TASK_SET_BUILDERS:
@@ -195,10 +196,78 @@ def list_things(args: argparse.Namespace) -> int:
         shown = ", ".join(names[:10]) + (f", ... ({len(names)} tasks)" if len(names) > 10 else "")
         print(f"  {name:<20} {shown}")
     print("  or any list of gymnasium ids: config.env_config.tasks: [MiniGrid-Empty-5x5-v0, ...]")
-    print(f"methods (model_config.method): {', '.join(METHODS)}")
+    print(f"methods (model_config.method): {', '.join(METHOD_BUILDERS)}")
     print(f"heads (model_config.heads): {', '.join(HEAD_KINDS)}")
     print(f"algorithms (run): {', '.join(ALGORITHMS)}")
+    if args.params:
+        print()
+        print(format_parameter_counts())
     return 0
+
+
+# The rows of `rllib list --params`: per task set, its algorithm, the experts of its tuned examples
+# (tuned_examples/), and the task set whose first task gives the spaces (MT50 has MT10's Sawyer
+# arm and 39-d states: building MT50 takes a minute); then the baselines that differ from a
+# method's default network by more than k.
+PARAMS_TASK_SETS = {
+    "metaworld/MT10-rand": ("MTSAC", 4, "metaworld/MT10-rand"),
+    "metaworld/MT50-rand": ("MTSAC", 6, "metaworld/MT10-rand"),
+    "minigrid/MT3": ("MTPPO", 2, "minigrid/MT3"),
+}
+PARAMS_BASELINES = {
+    "MTSAC": {"mtsac": {"method": "single_expert", "heads": "single", "task_id_in_input": True},
+              "mtmhsac": {"method": "single_expert", "heads": "multi", "task_id_in_input": True}},
+    "MTPPO": {},  # MTPPO is single_expert's default network
+}
+
+
+def parameter_counts(algorithm: str, env: str, model_config: dict, spaces: dict | None = None) -> tuple[int, int]:
+    """(the actor's, the critics' together) parameter counts of the RLModule the config builds
+    (MTSAC: its twin Q critics, no target copies or temperatures; MTPPO: its value critic);
+    spaces: _spaces(env), where the caller has them."""
+    from rllib_moore.algorithms import ALGORITHMS
+
+    config = ALGORITHMS[algorithm].get_default_config().environment(env).rl_module(model_config=model_config)
+    module = config.get_rl_module_spec(spaces=spaces or _spaces(env)).build()
+    critics = [module.critic] + ([module.critic_twin] if hasattr(module, "critic_twin") else [])
+    return _numel(module.actor), sum(_numel(c) for c in critics)
+
+
+def _spaces(env: str, like: str | None = None) -> dict:
+    """{module id: (observation space, action space)} of the task set `env`, read from the first
+    task of `like` (a task set of the same observations and actions; default: env itself)."""
+    import gymnasium as gym
+    from ray.rllib.core import DEFAULT_MODULE_ID
+
+    from rllib_moore.envs.multitask import OBS, TASK_ID, get_task_set
+
+    task = get_task_set(like or env).make(0)
+    try:
+        obs = gym.spaces.Dict({OBS: task.observation_space[OBS], TASK_ID: gym.spaces.Discrete(get_task_set(env).num_tasks)})
+        return {DEFAULT_MODULE_ID: (obs, task.action_space)}
+    finally:
+        task.close()
+
+
+def _numel(net) -> int:
+    return sum(p.numel() for p in net.parameters())
+
+
+def format_parameter_counts() -> str:
+    """The table of `rllib list --params`: every method's and baseline's actor and critic parameters."""
+    from rllib_moore.modules.methods import METHOD_BUILDERS
+
+    lines = ["parameters (default settings, num_experts as the tuned examples; critics: MTSAC's twin Q "
+             "networks together, MTPPO's value network):",
+             f"  {'task set':<20} {'method':<14} {'k':>2} {'actor':>11} {'critics':>11} {'total':>11}"]
+    for env, (algorithm, k, like) in PARAMS_TASK_SETS.items():
+        rows = {m: {"method": m, "num_experts": k} for m in METHOD_BUILDERS} | PARAMS_BASELINES[algorithm]
+        spaces = _spaces(env, like)
+        for name, model_config in rows.items():
+            actor, critics = parameter_counts(algorithm, env, model_config, spaces)
+            shown_k = 1 if model_config["method"] == "single_expert" else k
+            lines.append(f"  {env:<20} {name:<14} {shown_k:>2} {actor:>11,} {critics:>11,} {actor + critics:>11,}")
+    return "\n".join(lines)
 
 
 def report(args: argparse.Namespace) -> int:
@@ -249,6 +318,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.set_defaults(func=evaluate)
 
     ls = sub.add_parser("list", help="list task sets, methods and algorithms")
+    ls.add_argument("--params", action="store_true",
+                    help="also the actor's and critics' parameter counts of every method on MT10, MT50 and MiniGrid MT3")
     ls.set_defaults(func=list_things)
 
     rp = sub.add_parser("report", help="figures and a Markdown summary of a sweep's results")

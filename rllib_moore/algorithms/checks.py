@@ -171,7 +171,7 @@ def check_config(config: AlgorithmConfig) -> None:
         return
     check_env_config(config.env, config.env_config or {})
     obs_shape = task_set_of(config).observation_shape()
-    check_num_experts(network, representation_size(obs_shape))
+    check_num_experts(network, representation_size(obs_shape, network))
 
 
 __all__ = ["MTPPO_RULES", "MTSAC_RULES", "SettingError", "check_config", "check_config_dict", "check_not_derived"]

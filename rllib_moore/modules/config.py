@@ -5,13 +5,14 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, fields, replace
 
-from rllib_moore.rules import BOOL, NONE, STRING, Rule, SettingError, check_settings, choice, integer
+from rllib_moore.rules import BOOL, NONE, STRING, Rule, SettingError, check_settings, choice, integer, list_of
 
-METHODS = ("moore", "moe", "single_expert")
+METHODS = ("moore", "moe", "single_expert")  # the built-in methods; every method: modules/methods.py's METHOD_BUILDERS
 SINGLE_EXPERT_METHODS = ("single_expert",)  # one expert, no task encoder: the MTPPO / MTSAC baselines
 # Earlier names of the one-expert network (they named the algorithm too): still read, with a warning.
 METHOD_ALIASES = {"mtppo": "single_expert", "mtsac": "single_expert"}
 HEAD_KINDS = ("multi", "single")
+MLP_HIDDEN = (400, 400, 400)  # the paper's Meta-World expert (model_config.expert_hidden)
 
 logger = logging.getLogger(__name__)
 
@@ -23,7 +24,8 @@ class NetworkConfig:
     method: str = "moore"
     num_experts: int = 2  # ignored (1) for the single-expert methods
     heads: str = "multi"
-    head_hidden: int | None = 128  # hidden units of each output function; None: linear head
+    expert_hidden: tuple[int, ...] = MLP_HIDDEN  # the MLP experts' hidden layers (vector inputs; the last is d)
+    head_hidden: int | tuple[int, ...] | None = 128  # hidden units of each output function (a list: several layers); None: linear head
     task_encoder_init: str = "default"  # "default" (PyTorch) or "xavier" (MetaWorld)
     head_init: str = "default"  # the output functions' weights: "default" (PyTorch) or "xavier" (MetaWorld's SAC)
     task_id_in_input: bool = False  # concatenate the one-hot task id to a vector input (the paper's MTSAC)
@@ -39,7 +41,8 @@ class NetworkConfig:
         itself adds (RLlib's `twin_q`, `vf_share_layers`) are left to it."""
         known = {f.name for f in fields(cls)}
         given = {k: v for k, v in dict(model_config or {}).items() if k in known}
-        check_settings(given, MODEL_CONFIG_RULES, "model_config")
+        check_settings(given, model_config_rules(), "model_config")
+        given.update({k: tuple(given[k]) for k in ("expert_hidden", "head_hidden") if isinstance(given.get(k), list)})
         cfg = cls(**given)
         if cfg.method in METHOD_ALIASES:
             cfg = replace(cfg, method=canonical_method(cfg.method))
@@ -65,7 +68,8 @@ MODEL_CONFIG_RULES: dict[str, Rule] = {
     "method": Rule(choice(*METHODS).expect, choice(*METHODS, *METHOD_ALIASES).test, METHODS),  # aliases read, not offered
     "num_experts": integer(1),
     "heads": choice(*HEAD_KINDS),
-    "head_hidden": integer(1) | NONE,
+    "expert_hidden": Rule("a non-empty list of integers >= 1", list_of(integer(1)).test),
+    "head_hidden": integer(1) | NONE | Rule("a list of them (one per hidden layer)", list_of(integer(1), non_empty=False).test),
     "task_encoder_init": choice("default", "xavier"),
     "head_init": choice("default", "xavier"),
     "task_id_in_input": BOOL,
@@ -78,11 +82,23 @@ MODEL_CONFIG_RULES: dict[str, Rule] = {
 assert set(MODEL_CONFIG_RULES) == {f.name for f in fields(NetworkConfig)}, "every network setting has its rule"
 
 
+def registered_methods() -> tuple[str, ...]:
+    """Every method `model_config.method` accepts: the names of modules/methods.py's METHOD_BUILDERS."""
+    from rllib_moore.modules.methods import METHOD_BUILDERS  # read at check time: the builders import this module
+    return tuple(METHOD_BUILDERS)
+
+
+def model_config_rules() -> dict[str, Rule]:
+    """MODEL_CONFIG_RULES with the method rule of every registered method (built-in or registered later)."""
+    methods = registered_methods()
+    return {**MODEL_CONFIG_RULES, "method": Rule(choice(*methods).expect, choice(*methods, *METHOD_ALIASES).test, methods)}
+
+
 def check_model_config(model_config: dict, place: str = "model_config") -> NetworkConfig:
     """The user's model_config checked: unknown keys (with a "did you mean"), types, ranges."""
     if not isinstance(model_config, dict):
         raise SettingError(f"{place}: {model_config!r} is invalid; use a mapping of network settings ({', '.join(MODEL_CONFIG_RULES)})")
-    check_settings(model_config, MODEL_CONFIG_RULES, place)
+    check_settings(model_config, model_config_rules(), place)
     return NetworkConfig.from_model_config(model_config)
 
 

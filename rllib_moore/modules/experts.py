@@ -7,6 +7,7 @@ from contextlib import contextmanager
 import torch
 from torch import nn
 
+from rllib_moore.modules.config import MLP_HIDDEN, NetworkConfig
 from rllib_moore.modules.distinct import distinct_rows
 
 
@@ -102,9 +103,6 @@ def _native_convolution():
         torch.backends.mkldnn.enabled = enabled
 
 
-MLP_HIDDEN = (400, 400, 400)  # the paper's Meta-World expert
-
-
 class MLPExperts(nn.Module):
     """k MLPs (ReLU between layers, linear last layer) as batched matmuls.
 
@@ -134,10 +132,19 @@ class MLPExperts(nn.Module):
         return h.transpose(0, 1)
 
 
-def representation_size(obs_shape: tuple[int, ...]) -> int:
+def build_experts(input_shape: tuple[int, ...], k: int, hidden: tuple[int, ...] = MLP_HIDDEN) -> nn.Module:
+    """The paper's CNN for image inputs [C, H, W], its MLP (hidden layers `hidden`) for vectors [in]."""
+    if len(input_shape) == 3:
+        return ConvExperts(k, input_shape)
+    if len(input_shape) == 1:
+        return MLPExperts(k, input_shape[0], hidden)
+    raise ValueError(f"observation shape {input_shape} is not supported; use [C, H, W] images or flat vectors")
+
+
+def representation_size(obs_shape: tuple[int, ...], cfg: NetworkConfig = NetworkConfig()) -> int:
     """d, the size of one expert's output for a task observation of this shape (before building it)."""
     if len(obs_shape) == 3:  # ConvExperts: three 2x2 convolutions, 64 channels
         return 64 * (obs_shape[1] - 3) * (obs_shape[2] - 3)
     if len(obs_shape) == 1:  # MLPExperts' last hidden layer
-        return MLP_HIDDEN[-1]
+        return cfg.expert_hidden[-1]
     raise ValueError(f"observation shape {obs_shape} is not supported; use [C, H, W] images or flat vectors")

@@ -8,10 +8,19 @@ from torch import nn
 from rllib_moore.modules.precision import float32_under_autocast
 
 
-def _mlp(in_dim: int, hidden: int | None, out_dim: int) -> nn.Module:
-    if hidden is None:
+Hidden = int | tuple[int, ...] | None  # model_config.head_hidden: one hidden layer, several, or none
+
+
+def _mlp(in_dim: int, hidden: Hidden, out_dim: int) -> nn.Module:
+    """Linear layers of widths in_dim -> *hidden -> out_dim, tanh between them (one Linear without hidden)."""
+    widths = () if hidden is None else (hidden,) if isinstance(hidden, int) else tuple(hidden)
+    if not widths:
         return nn.Linear(in_dim, out_dim)
-    return nn.Sequential(nn.Linear(in_dim, hidden), nn.Tanh(), nn.Linear(hidden, out_dim))
+    dims = (in_dim, *widths, out_dim)
+    layers: list[nn.Module] = []
+    for i, (d_in, d_out) in enumerate(zip(dims, dims[1:])):
+        layers += [nn.Tanh(), nn.Linear(d_in, d_out)] if i else [nn.Linear(d_in, d_out)]
+    return nn.Sequential(*layers)
 
 
 def is_grouped(task_id: torch.Tensor) -> bool:
@@ -32,7 +41,7 @@ class MultiHead(nn.Module):
       sizes on the host, though, a device sync on an accelerator. modules/fast_paths.py picks it.
     """
 
-    def __init__(self, num_tasks: int, in_dim: int, out_dim: int, hidden: int | None = 128):
+    def __init__(self, num_tasks: int, in_dim: int, out_dim: int, hidden: Hidden = 128):
         super().__init__()
         per_task = [_mlp(in_dim, hidden, out_dim) for _ in range(num_tasks)]  # the init of T separate heads
         layers = zip(*([m] if isinstance(m, nn.Linear) else [l for l in m if isinstance(l, nn.Linear)] for m in per_task))
@@ -103,7 +112,7 @@ def xavier_init_heads_(head: nn.Module) -> None:
 class SingleHead(nn.Module):
     """One shared output function; the one-hot task id is concatenated to its input."""
 
-    def __init__(self, num_tasks: int, in_dim: int, out_dim: int, hidden: int | None = 128):
+    def __init__(self, num_tasks: int, in_dim: int, out_dim: int, hidden: Hidden = 128):
         super().__init__()
         self.num_tasks = num_tasks
         self.head = _mlp(in_dim + num_tasks, hidden, out_dim)

@@ -13,20 +13,16 @@ from ray.rllib.core.rl_module.torch.torch_rl_module import TorchRLModule
 from ray.rllib.utils.annotations import override
 
 from rllib_moore.envs.multitask import OBS, TASK_ID
-from rllib_moore.modules.experts import ConvExperts, MLPExperts
+from rllib_moore.modules.experts import build_experts as experts_of_shape
 from rllib_moore.modules.config import NetworkConfig
-from rllib_moore.modules.fast_paths import build_network
+from rllib_moore.modules.methods import NetworkSpec, build_method
 from rllib_moore.modules.numpy_network import NumpyNetwork
 from rllib_moore.modules.transfer import load_frozen_experts
 
 
 def build_experts(obs_space: gym.spaces.Box, k: int) -> torch.nn.Module:
     """The paper's CNN for image observations [C, H, W], its MLP for vectors."""
-    if len(obs_space.shape) == 3:
-        return ConvExperts(k, obs_space.shape)
-    if len(obs_space.shape) == 1:
-        return MLPExperts(k, obs_space.shape[0])
-    raise ValueError(f"observation shape {obs_space.shape} is not supported; use [C, H, W] images or flat vectors")
+    return experts_of_shape(tuple(obs_space.shape), k)
 
 
 def check_multitask_space(space: gym.Space) -> tuple[gym.spaces.Box, int]:
@@ -46,9 +42,10 @@ class MoorePPOTorchRLModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
         obs_space, num_tasks = check_multitask_space(self.observation_space)
         cfg = NetworkConfig.from_model_config(self.model_config)
         self.num_tasks = num_tasks
-        self.actor = build_network(build_experts(obs_space, cfg.k), num_tasks, self.action_space.n, cfg)
+        shape = tuple(obs_space.shape)
+        self.actor = build_method(NetworkSpec(shape, num_tasks, int(self.action_space.n)), cfg)
         if not self.inference_only:
-            self.critic = build_network(build_experts(obs_space, cfg.k), num_tasks, 1, cfg)
+            self.critic = build_method(NetworkSpec(shape, num_tasks, 1), cfg)
             if cfg.transfer_from:  # env runners get the frozen experts with the weights they sync
                 load_frozen_experts(self, cfg.transfer_from)
 
@@ -58,8 +55,9 @@ class MoorePPOTorchRLModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
 
     def numpy_actor(self, rows: int) -> NumpyNetwork | None:
         """The actor's forward in numpy for a batch of `rows` (env runners, evaluation), or None
-        where _forward_exploration serves (modules/numpy_network.py)."""
-        return self.actor.numpy_forward(rows)
+        where _forward_exploration serves (modules/numpy_network.py; a method without one: None)."""
+        numpy_forward = getattr(self.actor, "numpy_forward", None)
+        return None if numpy_forward is None else numpy_forward(rows)
 
     def compute_values(self, batch: dict[str, Any], embeddings: Any = None) -> torch.Tensor:
         """V(s, c): [B]."""

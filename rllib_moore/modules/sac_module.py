@@ -20,10 +20,8 @@ from ray.rllib.utils.annotations import override
 from torch.func import functional_call
 
 from rllib_moore.envs.multitask import OBS, TASK_ID
-from rllib_moore.modules.experts import MLPExperts
 from rllib_moore.modules.config import NetworkConfig
-from rllib_moore.modules.fast_paths import build_network
-from rllib_moore.modules.network import MooreNetwork
+from rllib_moore.modules.methods import NetworkSpec, build_method
 from rllib_moore.modules.ppo_module import check_multitask_space
 
 LOG_STD_MIN, LOG_STD_MAX = -10.0, 2.0
@@ -70,9 +68,9 @@ class MooreSACTorchRLModule(TorchRLModule, QNetAPI, TargetNetworkAPI, InferenceO
             self.log_alpha = torch.nn.Parameter(torch.full((num_tasks,), math.log(initial_alpha)))
             self.make_target_networks()
 
-    def _network(self, cfg: NetworkConfig, in_dim: int, out_dim: int) -> MooreNetwork:
-        extra = self.num_tasks if cfg.task_id_in_input else 0
-        return build_network(MLPExperts(cfg.k, in_dim + extra), self.num_tasks, out_dim, cfg)
+    def _network(self, cfg: NetworkConfig, in_dim: int, out_dim: int) -> torch.nn.Module:
+        """The network of cfg.method: x [B, in_dim], task_id [B] -> [B, out_dim]."""
+        return build_method(NetworkSpec((in_dim,), self.num_tasks, out_dim), cfg)
 
     # -- acting -------------------------------------------------------------------------------
 
@@ -124,7 +122,7 @@ class MooreSACTorchRLModule(TorchRLModule, QNetAPI, TargetNetworkAPI, InferenceO
         )
         return {NEXT_LOGP: next_logp, TARGET_Q_NEXT: target_q}
 
-    def _q(self, critic: MooreNetwork, obs, action, task, frozen: bool = False) -> torch.Tensor:
+    def _q(self, critic: torch.nn.Module, obs, action, task, frozen: bool = False) -> torch.Tensor:
         """Q(s, a, c): [B]; frozen: gradients reach the action but not the critic's weights."""
         x = torch.cat([obs, action], dim=-1)
         if frozen:

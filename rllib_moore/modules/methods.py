@@ -1,0 +1,61 @@
+"""The methods of `model_config.method`: each name's builder of one network (an actor or a critic).
+
+A builder takes the network's NetworkSpec (its input, the number of tasks, its output size) and the
+model_config's NetworkConfig, and returns an nn.Module with `forward(x [B, *input_shape], task_id [B])
+-> [B, out_dim]`. The PPO and SAC RLModules build every network through `build_method`, so a new
+method is one module file with its builder plus its line in METHOD_BUILDERS; `model_config.method`
+accepts every name here. A network may also offer `numpy_forward(rows)` (modules/fast_paths.py) for
+the env runners; `transfer_from` and the analysis read MooreNetwork's `experts`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+from torch import nn
+
+from rllib_moore.modules.config import NetworkConfig
+from rllib_moore.modules.experts import build_experts
+from rllib_moore.modules.fast_paths import build_network
+from rllib_moore.rules import SettingError
+
+
+@dataclass(frozen=True)
+class NetworkSpec:
+    """What one network computes from what: input [B, *input_shape] and task_id [B] -> [B, out_dim]."""
+
+    input_shape: tuple[int, ...]  # a task observation [C, H, W] or [in] (an SAC critic's: state and action, [in])
+    num_tasks: int
+    out_dim: int
+
+
+MethodBuilder = Callable[[NetworkSpec, NetworkConfig], nn.Module]
+
+
+def build_moore(spec: NetworkSpec, cfg: NetworkConfig) -> nn.Module:
+    """MOORE, MOE and the single expert (modules/network.py) with the CPU fast paths: the paper's
+    experts of the input (the one-hot task id appended to a vector input for task_id_in_input)."""
+    shape = spec.input_shape
+    if cfg.task_id_in_input and len(shape) == 1:
+        shape = (shape[0] + spec.num_tasks,)
+    return build_network(build_experts(shape, cfg.k, cfg.expert_hidden), spec.num_tasks, spec.out_dim, cfg)
+
+
+METHOD_BUILDERS: dict[str, MethodBuilder] = {
+    "moore": build_moore,
+    "moe": build_moore,
+    "single_expert": build_moore,
+}
+
+
+def register_method(name: str, builder: MethodBuilder) -> None:
+    """Adds a method under `name` (a plugin's or a test's); `model_config.method: name` then builds it."""
+    if name in METHOD_BUILDERS:
+        raise SettingError(f"method '{name}' is already registered; pick another name")
+    METHOD_BUILDERS[name] = builder
+
+
+def build_method(spec: NetworkSpec, cfg: NetworkConfig) -> nn.Module:
+    """The network of cfg.method for spec: forward(x, task_id) -> [B, spec.out_dim]."""
+    return METHOD_BUILDERS[cfg.method](spec, cfg)

@@ -1,0 +1,157 @@
+"""The method registry (modules/methods.py), the width and depth settings, and `rllib list --params`."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from ray.rllib.core.columns import Columns
+from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+from torch import nn
+
+from rllib_moore.cli import main
+from rllib_moore.envs import get_task_set
+from rllib_moore.modules.config import NetworkConfig, check_model_config, check_num_experts
+from rllib_moore.modules.experts import representation_size
+from rllib_moore.modules.methods import METHOD_BUILDERS, NetworkSpec, register_method
+from rllib_moore.modules.ppo_module import MoorePPOTorchRLModule
+from rllib_moore.modules.sac_module import MooreSACTorchRLModule
+from rllib_moore.rules import SettingError
+
+B, T, OBS_DIM, ACT_DIM, NUM_ACTIONS = 6, 3, 39, 4, 7
+BUILT_IN = tuple(METHOD_BUILDERS)  # before any test registers one
+
+
+@pytest.fixture(scope="module")
+def minigrid_space() -> gym.spaces.Dict:
+    env = get_task_set("minigrid/MT3").make(0)
+    space = env.observation_space
+    env.close()
+    return space
+
+
+def vector_space(num_tasks: int = T) -> gym.spaces.Dict:
+    return gym.spaces.Dict({"obs": gym.spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32),
+                            "task_id": gym.spaces.Discrete(num_tasks)})
+
+
+def ppo_module(space, **model_config) -> MoorePPOTorchRLModule:
+    return RLModuleSpec(module_class=MoorePPOTorchRLModule, observation_space=space,
+                        action_space=gym.spaces.Discrete(NUM_ACTIONS), model_config=model_config).build()
+
+
+def sac_module(num_tasks: int = T, **model_config) -> MooreSACTorchRLModule:
+    return RLModuleSpec(module_class=MooreSACTorchRLModule, observation_space=vector_space(num_tasks),
+                        action_space=gym.spaces.Box(-1.0, 1.0, (ACT_DIM,), np.float32), model_config=model_config).build()
+
+
+def numel(net: nn.Module) -> int:
+    return sum(p.numel() for p in net.parameters())
+
+
+def check_both_algorithms(method: str, minigrid_space) -> None:
+    """The PPO module on MiniGrid and the SAC module on vectors: every output of the right shape."""
+    torch.manual_seed(0)
+    ppo = ppo_module(minigrid_space, method=method, num_experts=2)
+    images = {"obs": torch.randint(0, 6, (B, 3, 7, 7)).float(), "task_id": torch.arange(B) % T}
+    assert ppo.forward_train({Columns.OBS: images})[Columns.ACTION_DIST_INPUTS].shape == (B, NUM_ACTIONS)
+    assert ppo.compute_values({Columns.OBS: images}).shape == (B,)
+    sac = sac_module(method=method, num_experts=2)
+    obs, task = torch.randn(B, OBS_DIM), torch.arange(B) % T
+    assert sac.actor_outputs(obs, task).shape == (B, 2 * ACT_DIM)
+    q = sac.compute_q_values({Columns.OBS: obs, Columns.ACTIONS: torch.rand(B, ACT_DIM) * 2 - 1, "task_id": task})
+    assert q.shape == (B,)
+
+
+@pytest.mark.parametrize("method", BUILT_IN)
+def test_every_registered_method_builds_for_both_algorithms(method, minigrid_space):
+    check_both_algorithms(method, minigrid_space)
+
+
+class TaskBiasLinear(nn.Module):
+    """A tiny method for the test: one Linear on the flat input, plus a learned bias per task."""
+
+    def __init__(self, spec: NetworkSpec, cfg: NetworkConfig):
+        super().__init__()
+        self.linear = nn.Linear(int(np.prod(spec.input_shape)), spec.out_dim)
+        self.task_bias = nn.Embedding(spec.num_tasks, spec.out_dim)
+
+    def forward(self, x: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
+        return self.linear(x.flatten(1)) + self.task_bias(task_id)  # [B, out]
+
+
+@pytest.fixture
+def registered_dummy():
+    register_method("task_bias_linear", TaskBiasLinear)
+    try:
+        yield "task_bias_linear"
+    finally:
+        METHOD_BUILDERS.pop("task_bias_linear")
+
+
+def test_a_registered_method_is_accepted_and_built(registered_dummy, minigrid_space):
+    with pytest.raises(SettingError, match="model_config.method: 'task_bias_linea' is invalid; did you mean 'task_bias_linear'"):
+        check_model_config({"method": "task_bias_linea"})
+    assert check_model_config({"method": registered_dummy}).method == registered_dummy
+    check_both_algorithms(registered_dummy, minigrid_space)
+    sac = sac_module(method=registered_dummy)
+    assert isinstance(sac.actor, TaskBiasLinear) and isinstance(sac.critic_twin, TaskBiasLinear)
+    assert numel(sac.actor) == OBS_DIM * 2 * ACT_DIM + 2 * ACT_DIM + T * 2 * ACT_DIM
+    with pytest.raises(SettingError, match="already registered"):
+        register_method(registered_dummy, TaskBiasLinear)
+
+
+def test_an_unregistered_method_is_refused():
+    with pytest.raises(SettingError, match="model_config.method: 'task_bias_linear' is invalid; use one of 'moore'"):
+        check_model_config({"method": "task_bias_linear"})
+
+
+def mlp_params(dims: tuple[int, ...]) -> int:
+    """Weights and biases of Linear layers of these widths."""
+    return sum(d_in * d_out + d_out for d_in, d_out in zip(dims, dims[1:]))
+
+
+def test_expert_hidden_and_head_hidden_set_the_parameter_count():
+    torch.manual_seed(0)
+    default = sac_module(method="single_expert", task_id_in_input=True)  # MTMHSAC at the paper's 400x3
+    in_actor, in_critic = OBS_DIM + T, OBS_DIM + ACT_DIM + T
+    assert numel(default.actor) == mlp_params((in_actor, 400, 400, 400)) + T * mlp_params((400, 2 * ACT_DIM))
+    wide = sac_module(method="single_expert", task_id_in_input=True, expert_hidden=[64, 32], head_hidden=[16, 8])
+    assert numel(wide.actor) == mlp_params((in_actor, 64, 32)) + T * mlp_params((32, 16, 8, 2 * ACT_DIM))
+    assert numel(wide.critic) == mlp_params((in_critic, 64, 32)) + T * mlp_params((32, 16, 8, 1))
+    moore = sac_module(method="moore", num_experts=3, expert_hidden=[20, 10], head_hidden=5)
+    experts, encoder, heads = 3 * mlp_params((OBS_DIM, 20, 10)), T * 3, T * mlp_params((10, 5, 2 * ACT_DIM))
+    assert numel(moore.actor) == experts + encoder + heads
+
+
+def test_representation_size_follows_expert_hidden():
+    cfg = check_model_config({"method": "moore", "num_experts": 4, "expert_hidden": [64, 3]})
+    assert representation_size((OBS_DIM,), cfg) == 3 and representation_size((OBS_DIM,)) == 400
+    with pytest.raises(SettingError, match="num_experts: 4 is larger than the representation size 3"):
+        check_num_experts(cfg, representation_size((OBS_DIM,), cfg))
+
+
+def test_head_hidden_keeps_its_int_form_and_state_dict_keys():
+    net = sac_module(method="moore", num_experts=2, head_hidden=16).actor
+    assert [k for k in net.state_dict() if k.startswith("head.")] == [
+        "head.weights.0", "head.weights.1", "head.biases.0", "head.biases.1"]
+    single = sac_module(method="moore", num_experts=2, heads="single", head_hidden=16).actor
+    assert [k for k in single.state_dict() if k.startswith("head.")] == [
+        "head.head.0.weight", "head.head.0.bias", "head.head.2.weight", "head.head.2.bias"]
+    with pytest.raises(SettingError, match="expert_hidden: \\[\\] is invalid"):
+        check_model_config({"expert_hidden": []})
+
+
+def test_list_params_prints_every_method_on_mt10_mt50_and_mt3(capsys):
+    assert main(["list", "--params"]) == 0
+    out = capsys.readouterr().out
+    rows = {tuple(line.split()[:2]): line.split()[2:] for line in out.splitlines() if line.startswith("  ") and "/" in line}
+    for env in ("metaworld/MT10-rand", "metaworld/MT50-rand", "minigrid/MT3"):
+        assert all((env, m) in rows for m in BUILT_IN)
+    # MOORE's MT10 actor (k = 4): 4 experts 39-400-400-400, a 10 x 4 task encoder, 10 heads 400 -> 8;
+    # its twin critics read the 4-d action too and have heads 400 -> 1.
+    actor = 4 * mlp_params((OBS_DIM, 400, 400, 400)) + 10 * 4 + 10 * mlp_params((400, 8))
+    critics = 2 * (4 * mlp_params((OBS_DIM + ACT_DIM, 400, 400, 400)) + 10 * 4 + 10 * mlp_params((400, 1)))
+    assert rows[("metaworld/MT10-rand", "moore")] == ["4", f"{actor:,}", f"{critics:,}", f"{actor + critics:,}"]
+    assert rows[("metaworld/MT10-rand", "mtmhsac")][1] == f"{mlp_params((OBS_DIM + 10, 400, 400, 400)) + 10 * mlp_params((400, 8)):,}"
