@@ -9,6 +9,7 @@ from rllib_moore.rules import BOOL, NONE, STRING, Rule, SettingError, check_sett
 
 METHODS = ("moore", "moe", "single_expert")  # the built-in methods; every method: modules/methods.py's METHOD_BUILDERS
 SINGLE_EXPERT_METHODS = ("single_expert",)  # one expert, no task encoder: the MTPPO / MTSAC baselines
+ONE_EXPERT_METHODS = (*SINGLE_EXPERT_METHODS, "film")  # one expert (FiLM: modulated by the task): num_experts ignored
 # Earlier names of the one-expert network (they named the algorithm too): still read, with a warning.
 METHOD_ALIASES = {"mtppo": "single_expert", "mtsac": "single_expert"}
 HEAD_KINDS = ("multi", "single")
@@ -34,6 +35,8 @@ class NetworkConfig:
     compiled_mixing: bool = True  # fuse Gram-Schmidt + mix + tanh with torch.compile for large CPU batches (modules/mixing.py)
     numpy_inference: bool = True  # env runners' and evaluation's forward of conv experts in numpy (modules/numpy_network.py)
     distinct_inputs: bool = True  # repeated views and 4x4 windows computed once on large CPU batches (modules/distinct.py)
+    task_embedding_dim: int = 50  # CARE's and FiLM's task context size e (CARE's code: 50; modules/task_context.py)
+    task_embeddings_file: str | None = None  # CARE / FiLM: a .npy or .json [num_tasks, e_file] of fixed task embeddings (frozen)
 
     @classmethod
     def from_model_config(cls, model_config: dict) -> "NetworkConfig":
@@ -53,7 +56,7 @@ class NetworkConfig:
     @property
     def k(self) -> int:
         """The number of experts the network really has."""
-        return 1 if self.method in SINGLE_EXPERT_METHODS else self.num_experts
+        return 1 if self.method in ONE_EXPERT_METHODS else self.num_experts
 
 
 def canonical_method(method: str) -> str:
@@ -78,6 +81,8 @@ MODEL_CONFIG_RULES: dict[str, Rule] = {
     "compiled_mixing": BOOL,
     "numpy_inference": BOOL,
     "distinct_inputs": BOOL,
+    "task_embedding_dim": integer(1),
+    "task_embeddings_file": STRING | NONE,
 }
 assert set(MODEL_CONFIG_RULES) == {f.name for f in fields(NetworkConfig)}, "every network setting has its rule"
 

@@ -15,9 +15,11 @@ from typing import Callable
 
 from torch import nn
 
+from rllib_moore.modules.care import build_care
 from rllib_moore.modules.config import NetworkConfig
 from rllib_moore.modules.experts import build_experts
 from rllib_moore.modules.fast_paths import build_network
+from rllib_moore.modules.film import build_film
 from rllib_moore.rules import SettingError
 
 
@@ -46,6 +48,8 @@ METHOD_BUILDERS: dict[str, MethodBuilder] = {
     "moore": build_moore,
     "moe": build_moore,
     "single_expert": build_moore,
+    "care": build_care,
+    "film": build_film,
 }
 
 

@@ -1,0 +1,59 @@
+"""The task context of CARE and FiLM: each task's embedding z_c, learned from the task id or read from a file."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from rllib_moore.modules.config import NetworkConfig
+from rllib_moore.rules import SettingError
+
+
+def load_task_embeddings(path: str, num_tasks: int) -> torch.Tensor:
+    """The user's per-task embeddings [T, e] from a .npy file or a .json list of lists."""
+    file = Path(path).expanduser()
+    if not file.is_file():
+        raise SettingError(f"model_config.task_embeddings_file: {path!r} does not exist; give a .npy or .json file of shape [num_tasks, e]")
+    rows = np.load(file) if file.suffix == ".npy" else np.asarray(json.loads(file.read_text()), dtype=np.float32)
+    if rows.ndim != 2 or rows.shape[0] != num_tasks:
+        raise SettingError(
+            f"model_config.task_embeddings_file: {path!r} has shape {list(rows.shape)}; "
+            f"give one embedding per task, shape [{num_tasks}, e]"
+        )
+    return torch.as_tensor(rows, dtype=torch.float32)
+
+
+class TaskContext(nn.Module):
+    """z_c [B, e] of each sample's task: a learned nn.Embedding(T, e) row, or, with
+    task_embeddings_file, the file's frozen row [e_file] through a learned Linear(e_file -> e)
+    (CARE's context encoder over fixed task descriptions)."""
+
+    def __init__(self, num_tasks: int, cfg: NetworkConfig):
+        super().__init__()
+        self.dim = cfg.task_embedding_dim
+        self.embedding = self.projection = None
+        if cfg.task_embeddings_file is None:
+            self.embedding = nn.Embedding(num_tasks, self.dim)
+        else:
+            fixed = load_task_embeddings(cfg.task_embeddings_file, num_tasks)  # [T, e_file]
+            self.register_buffer("fixed", fixed)  # frozen: in the state dict, never trained
+            self.projection = nn.Linear(fixed.shape[1], self.dim)
+
+    def forward(self, task_id: torch.Tensor) -> torch.Tensor:
+        """task_id [B] -> z_c [B, e]."""
+        if self.embedding is not None:
+            return self.embedding(task_id)
+        return self.projection(self.fixed[task_id])
+
+
+def check_no_task_id_input(cfg: NetworkConfig) -> None:
+    """CARE and FiLM read the task from their context, not from a one-hot appended to the state."""
+    if cfg.task_id_in_input:
+        raise SettingError(
+            f"model_config.task_id_in_input: true is not used by method '{cfg.method}' (its task context "
+            f"z_c carries the task); remove it or set it to false"
+        )
