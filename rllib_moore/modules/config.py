@@ -35,6 +35,12 @@ class NetworkConfig:
     compiled_mixing: bool = True  # fuse Gram-Schmidt + mix + tanh with torch.compile for large CPU batches (modules/mixing.py)
     numpy_inference: bool = True  # env runners' and evaluation's forward of conv experts in numpy (modules/numpy_network.py)
     distinct_inputs: bool = True  # repeated views and 4x4 windows computed once on large CPU batches (modules/distinct.py)
+    # Soft-Modules (modules/soft_modules.py): the authors' MT10 network; their MT50's is 4 layers x 4 modules of 128
+    num_layers: int = 2  # the base network's layers of modules
+    num_modules: int = 2  # modules per layer
+    module_hidden: int = 256  # each module's output width
+    routing_hidden: tuple[int, ...] = (256, 256)  # the routing network's MLP on f(s) * h(c)
+    embedding_hidden: tuple[int, ...] = (400, 400)  # f(s) of a vector state (the last is the embedding size; images: the CNN's)
     task_embedding_dim: int = 50  # CARE's and FiLM's task context size e (CARE's code: 50; modules/task_context.py)
     task_embeddings_file: str | None = None  # CARE / FiLM: a .npy or .json [num_tasks, e_file] of fixed task embeddings (frozen)
 
@@ -45,7 +51,7 @@ class NetworkConfig:
         known = {f.name for f in fields(cls)}
         given = {k: v for k, v in dict(model_config or {}).items() if k in known}
         check_settings(given, model_config_rules(), "model_config")
-        given.update({k: tuple(given[k]) for k in ("expert_hidden", "head_hidden") if isinstance(given.get(k), list)})
+        given.update({k: tuple(given[k]) for k in ("expert_hidden", "head_hidden", "routing_hidden", "embedding_hidden") if isinstance(given.get(k), list)})
         cfg = cls(**given)
         if cfg.method in METHOD_ALIASES:
             cfg = replace(cfg, method=canonical_method(cfg.method))
@@ -81,6 +87,11 @@ MODEL_CONFIG_RULES: dict[str, Rule] = {
     "compiled_mixing": BOOL,
     "numpy_inference": BOOL,
     "distinct_inputs": BOOL,
+    "num_layers": integer(2),
+    "num_modules": integer(1),
+    "module_hidden": integer(1),
+    "routing_hidden": Rule("a non-empty list of integers >= 1", list_of(integer(1)).test),
+    "embedding_hidden": Rule("a non-empty list of integers >= 1", list_of(integer(1)).test),
     "task_embedding_dim": integer(1),
     "task_embeddings_file": STRING | NONE,
 }

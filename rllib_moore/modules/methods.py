@@ -20,6 +20,7 @@ from rllib_moore.modules.config import NetworkConfig
 from rllib_moore.modules.experts import build_experts
 from rllib_moore.modules.fast_paths import build_network
 from rllib_moore.modules.film import build_film
+from rllib_moore.modules.soft_modules import build_soft_modules
 from rllib_moore.rules import SettingError
 
 
@@ -50,6 +51,7 @@ METHOD_BUILDERS: dict[str, MethodBuilder] = {
     "single_expert": build_moore,
     "care": build_care,
     "film": build_film,
+    "soft_modules": build_soft_modules,
 }
 
 
