@@ -255,6 +255,7 @@ def _numel(net) -> int:
 
 def format_parameter_counts() -> str:
     """The table of `rllib list --params`: every method's and baseline's actor and critic parameters."""
+    from rllib_moore.modules.config import ONE_EXPERT_METHODS
     from rllib_moore.modules.methods import METHOD_BUILDERS
 
     lines = ["parameters (default settings, num_experts as the tuned examples; critics: MTSAC's twin Q "
@@ -265,7 +266,7 @@ def format_parameter_counts() -> str:
         spaces = _spaces(env, like)
         for name, model_config in rows.items():
             actor, critics = parameter_counts(algorithm, env, model_config, spaces)
-            shown_k = 1 if model_config["method"] == "single_expert" else k
+            shown_k = 1 if model_config["method"] in ONE_EXPERT_METHODS else k
             lines.append(f"  {env:<20} {name:<14} {shown_k:>2} {actor:>11,} {critics:>11,} {actor + critics:>11,}")
     return "\n".join(lines)
 

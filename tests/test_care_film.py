@@ -165,3 +165,17 @@ def test_one_mtppo_iteration_trains(method):
         assert any(not torch.equal(a, b) for a, b in zip(before, after))
     finally:
         algo.stop()
+
+
+def mlp_params(dims: tuple[int, ...]) -> int:
+    """Weights and biases of Linear layers of these widths."""
+    return sum(d_in * d_out + d_out for d_in, d_out in zip(dims, dims[1:]))
+
+
+def test_parameter_counts_on_mt10_follow_the_layer_sizes(envs):
+    e, trunk = 50, mlp_params((39, 400, 400, 400))  # MTSAC's actor: linear heads 400 (+ e for CARE) -> 8
+    care = sac_module(envs, method="care", num_experts=4).actor
+    assert sum(p.numel() for p in care.parameters()) == 4 * trunk + 10 * e + mlp_params((e, 4)) + 10 * mlp_params((400 + e, 8))
+    film = sac_module(envs, method="film", num_experts=4).actor  # num_experts is not used
+    generators = sum(mlp_params((e, 2 * 400)) for _ in range(3))
+    assert sum(p.numel() for p in film.parameters()) == trunk + 10 * e + generators + 10 * mlp_params((400, 8))

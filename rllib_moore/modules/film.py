@@ -56,6 +56,7 @@ class FilmGenerator(nn.Module):
             self.linear.bias.copy_(torch.cat([torch.ones(features), torch.zeros(features)]))
 
     def forward(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """z_c [B, e] -> (gamma [B, C], beta [B, C])."""
         gamma, beta = self.linear(z).chunk(2, dim=-1)  # [B, C], [B, C]
         return gamma, beta
 
