@@ -41,6 +41,7 @@ class NetworkConfig:
     module_hidden: int = 256  # each module's output width
     routing_hidden: tuple[int, ...] = (256, 256)  # the routing network's MLP on f(s) * h(c)
     embedding_hidden: tuple[int, ...] = (400, 400)  # f(s) of a vector state (the last is the embedding size; images: the CNN's)
+    num_parameter_sets: int = 5  # PaCo's K shared parameter vectors (modules/paco.py; the JAX reference's MT10: 5)
     task_embedding_dim: int = 50  # CARE's and FiLM's task context size e (CARE's code: 50; modules/task_context.py)
     task_embeddings_file: str | None = None  # CARE / FiLM: a .npy or .json [num_tasks, e_file] of fixed task embeddings (frozen)
 
@@ -92,6 +93,7 @@ MODEL_CONFIG_RULES: dict[str, Rule] = {
     "module_hidden": integer(1),
     "routing_hidden": Rule("a non-empty list of integers >= 1", list_of(integer(1)).test),
     "embedding_hidden": Rule("a non-empty list of integers >= 1", list_of(integer(1)).test),
+    "num_parameter_sets": integer(1),
     "task_embedding_dim": integer(1),
     "task_embeddings_file": STRING | NONE,
 }

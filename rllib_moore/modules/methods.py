@@ -20,6 +20,7 @@ from rllib_moore.modules.config import NetworkConfig
 from rllib_moore.modules.experts import build_experts
 from rllib_moore.modules.fast_paths import build_network
 from rllib_moore.modules.film import build_film
+from rllib_moore.modules.paco import build_paco
 from rllib_moore.modules.soft_modules import build_soft_modules
 from rllib_moore.rules import SettingError
 
@@ -52,6 +53,7 @@ METHOD_BUILDERS: dict[str, MethodBuilder] = {
     "care": build_care,
     "film": build_film,
     "soft_modules": build_soft_modules,
+    "paco": build_paco,
 }
 
 
