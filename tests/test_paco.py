@@ -11,6 +11,7 @@ from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 from torch.nn.utils import vector_to_parameters
 
 from rllib_moore.algorithms import MTPPOConfig
+from rllib_moore.algorithms.paco_maskout import masked_task_mean
 from rllib_moore.envs import get_task_set
 from rllib_moore.modules.config import check_model_config
 from rllib_moore.modules.methods import NetworkSpec, build_method
@@ -98,3 +99,15 @@ def test_one_mtppo_iteration_trains_paco():
         assert not torch.equal(before[0], module.actor.task_weights) and not torch.equal(before[1], module.actor.parameter_sets)
     finally:
         algo.stop()
+
+
+def test_maskout_drops_a_diverged_tasks_loss_and_names_it():
+    loss = torch.tensor([1.0, 3.0, 100.0, 200.0, 2.0, 4.0], requires_grad=True)
+    task = torch.tensor([0, 0, 1, 1, 2, 2])
+    total, diverged = masked_task_mean(loss, task, num_tasks=4, threshold=50.0)
+    assert torch.equal(diverged, torch.tensor([False, True, False, False]))  # task 3 has no samples
+    assert torch.isclose(total, torch.tensor((2.0 + 0.0 + 3.0) / 3))
+    total.backward()
+    assert torch.equal(loss.grad, torch.tensor([1, 1, 0, 0, 1, 1]) / 6.0)  # nothing reaches the diverged task
+    same, none = masked_task_mean(loss.detach(), task, num_tasks=3, threshold=1e9)
+    assert torch.isclose(same, loss.detach().mean()) and not none.any()  # no divergence: the plain mean (equal counts)
