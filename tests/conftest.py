@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import gymnasium as gym
 import pytest
 import ray
 
-from rllib_moore.envs import register_envs
+from rllib_moore.envs import get_task_set, register_envs
 
 
 @pytest.fixture(scope="module")
@@ -15,3 +16,12 @@ def ray_local():
     register_envs()
     yield
     ray.shutdown()
+
+
+@pytest.fixture(scope="session")
+def minigrid_space() -> gym.spaces.Dict:
+    """The observation space of MiniGrid MT3's tasks: {"obs": [3, 7, 7], "task_id": Discrete(3)}."""
+    env = get_task_set("minigrid/MT3").make(0)
+    space = env.observation_space
+    env.close()
+    return space

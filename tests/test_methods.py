@@ -11,7 +11,6 @@ from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 from torch import nn
 
 from rllib_moore.cli import main
-from rllib_moore.envs import get_task_set
 from rllib_moore.modules.config import NetworkConfig, check_model_config, check_num_experts
 from rllib_moore.modules.experts import representation_size
 from rllib_moore.modules.methods import METHOD_BUILDERS, NetworkSpec, register_method
@@ -22,13 +21,6 @@ from rllib_moore.rules import SettingError
 B, T, OBS_DIM, ACT_DIM, NUM_ACTIONS = 6, 3, 39, 4, 7
 BUILT_IN = tuple(METHOD_BUILDERS)  # before any test registers one
 
-
-@pytest.fixture(scope="module")
-def minigrid_space() -> gym.spaces.Dict:
-    env = get_task_set("minigrid/MT3").make(0)
-    space = env.observation_space
-    env.close()
-    return space
 
 
 def vector_space(num_tasks: int = T) -> gym.spaces.Dict:

@@ -22,13 +22,6 @@ B = 12
 K = 3
 
 
-@pytest.fixture(scope="module")
-def minigrid_space() -> gym.spaces.Dict:
-    env = get_task_set("minigrid/MT3").make(0)
-    space = env.observation_space
-    env.close()
-    return space
-
 
 @pytest.fixture(scope="module")
 def vector_space() -> gym.spaces.Dict:

@@ -10,7 +10,6 @@ from ray.rllib.core.columns import Columns
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
 from rllib_moore.algorithms import MTPPOConfig
-from rllib_moore.envs import get_task_set
 from rllib_moore.modules.config import check_model_config
 from rllib_moore.modules.methods import NetworkSpec, build_method
 from rllib_moore.modules.ppo_module import MoorePPOTorchRLModule
@@ -19,13 +18,6 @@ from rllib_moore.modules.soft_modules import SoftModulesNetwork
 
 B, MT10, OBS_DIM, ACT_DIM, NUM_ACTIONS = 6, 10, 39, 4, 7
 
-
-@pytest.fixture(scope="module")
-def minigrid_space() -> gym.spaces.Dict:
-    env = get_task_set("minigrid/MT3").make(0)
-    space = env.observation_space
-    env.close()
-    return space
 
 
 def mt10_module(**model_config) -> MooreSACTorchRLModule:
