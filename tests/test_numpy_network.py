@@ -15,7 +15,7 @@ from rllib_moore.envs import OBS, TASK_ID
 from rllib_moore.modules import FastPaths, NetworkConfig, build_network
 from rllib_moore.modules.experts import ConvExperts
 from rllib_moore.modules.numpy_network import NumpyNetwork
-from test_modules import build, image_batch, minigrid_space, vector_space  # noqa: F401  (fixtures)
+from test_modules import build, image_batch, vector_space  # noqa: F401  (fixtures; minigrid_space is conftest.py's)
 
 
 def torch_and_numpy(module, rows: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
