@@ -1,4 +1,4 @@
-"""PaCo (modules/paco.py): theta_c = Phi w_c, shapes in both RLModules, per-task gradients, the reset, a train step."""
+"""PaCo (modules/paco.py): theta_c = Phi w_c, shapes in both RLModules, per-task gradients, the reset, the maskout in MTSAC, a train step."""
 
 from __future__ import annotations
 
@@ -10,9 +10,12 @@ from ray.rllib.core.columns import Columns
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 from torch.nn.utils import vector_to_parameters
 
-from rllib_moore.algorithms import MTPPOConfig
-from rllib_moore.algorithms.paco_maskout import masked_task_mean
-from rllib_moore.envs import get_task_set
+from ray.rllib.core import DEFAULT_MODULE_ID
+
+from rllib_moore.algorithms import MTPPOConfig, MTSACConfig
+from rllib_moore.algorithms.paco_maskout import MASKED_TASKS, PACO_NETWORKS, diverged_tasks
+from rllib_moore.envs import TASK_ID, get_task_set
+from rllib_moore.rules import SettingError
 from rllib_moore.modules.config import check_model_config
 from rllib_moore.modules.methods import NetworkSpec, build_method
 from rllib_moore.modules.paco import PaCoNetwork, build_template
@@ -71,18 +74,32 @@ def test_a_tasks_loss_reaches_only_its_own_weights_and_the_shared_parameter_sets
     assert (net.parameter_sets.grad.abs().sum(dim=1) > 0).all()  # every shared vector phi_k
 
 
-def test_reset_gives_a_diverged_task_the_mean_weights_of_the_others():
-    torch.manual_seed(0)
-    net = small_paco(num_tasks=4)
-    before = net.task_weights.detach().clone()
+def test_interpolate_reset_gives_a_diverged_task_a_convex_combination_of_the_others():
+    net = small_paco(num_tasks=4, num_parameter_sets=4)
+    with torch.no_grad():
+        net.task_weights.copy_(torch.eye(4))  # task c's w is e_c: a reset row shows its mix
     diverged = torch.tensor([False, True, False, True])
-    net.reset_task_weights_(diverged)
-    mean = before[[0, 2]].mean(dim=0)
-    assert torch.equal(net.task_weights[0], before[0]) and torch.equal(net.task_weights[2], before[2])
-    assert torch.allclose(net.task_weights[1], mean) and torch.allclose(net.task_weights[3], mean)
-    net.reset_task_weights_(torch.ones(4, dtype=torch.bool))
-    assert not torch.allclose(net.task_weights[1], mean)
-    assert torch.allclose(net.task_weights.norm(dim=1), torch.ones(4)) and (net.task_weights >= 0).all()
+    net.reset_task_weights_(diverged, "interpolate", torch.Generator().manual_seed(0))
+    w = net.task_weights.detach()
+    assert torch.equal(w[[0, 2]], torch.eye(4)[[0, 2]])  # the other tasks keep theirs
+    for c in (1, 3):
+        assert (w[c] >= 0).all() and torch.isclose(w[c].sum(), torch.tensor(1.0))  # convex ...
+        assert w[c, [1, 3]].abs().sum() == 0 and (w[c, [0, 2]] > 0).all()  # ... of the other tasks' w only
+
+
+def test_copy_reset_copies_one_other_tasks_weights_and_all_diverged_draws_anew():
+    torch.manual_seed(0)
+    net = small_paco(num_tasks=5)
+    before = net.task_weights.detach().clone()
+    diverged = torch.tensor([True, False, False, True, False])
+    net.reset_task_weights_(diverged, "copy", torch.Generator().manual_seed(1))
+    w = net.task_weights.detach().clone()
+    assert torch.equal(w[~diverged], before[~diverged])
+    for c in (0, 3):
+        assert any(torch.equal(w[c], before[j]) for j in (1, 2, 4))
+    net.reset_task_weights_(torch.ones(5, dtype=torch.bool), "copy", torch.Generator().manual_seed(2))
+    assert not torch.equal(net.task_weights, w)
+    assert torch.allclose(net.task_weights.norm(dim=1), torch.ones(5)) and (net.task_weights >= 0).all()
 
 
 @pytest.mark.usefixtures("ray_local")
@@ -101,13 +118,78 @@ def test_one_mtppo_iteration_trains_paco():
         algo.stop()
 
 
-def test_maskout_drops_a_diverged_tasks_loss_and_names_it():
-    loss = torch.tensor([1.0, 3.0, 100.0, 200.0, 2.0, 4.0], requires_grad=True)
+ROWS = 16  # per task
+
+
+def paco_sac_learner(threshold: float = 3e3):
+    """An MT10 PaCo-SAC learner with a small template (16-16, K = 3), seed 0."""
+    cfg = (MTSACConfig().environment("metaworld/MT10-rand")
+           .rl_module(model_config={"method": "paco", "expert_hidden": [16, 16], "num_parameter_sets": 3})
+           .multitask(batch_size_per_task=ROWS, paco_task_loss_threshold=threshold).debugging(seed=0))
+    cfg.validate()
+    return cfg.build_learner(env=get_task_set("metaworld/MT10-rand").make(0))
+
+
+def sac_batch_with_a_diverged_task(task: int) -> dict:
+    """ROWS transitions of each MT10 task; `task`'s rewards are 1e4, so its critic loss is ~5e7."""
+    rng = np.random.default_rng(0)
+    n = MT10 * ROWS
+    columns = {
+        Columns.OBS: rng.normal(size=(n, OBS_DIM)), Columns.NEXT_OBS: rng.normal(size=(n, OBS_DIM)),
+        Columns.ACTIONS: rng.uniform(-1, 1, (n, ACT_DIM)), Columns.REWARDS: rng.uniform(0, 10, n),
+        Columns.TERMINATEDS: np.zeros(n),
+    }
+    batch = {k: torch.as_tensor(v, dtype=torch.float32) for k, v in columns.items()}
+    batch[TASK_ID] = torch.arange(MT10).repeat_interleave(ROWS)
+    batch[Columns.REWARDS][batch[TASK_ID] == task] = 1e4
+    return {DEFAULT_MODULE_ID: batch}
+
+
+def sac_update(learner, batch: dict) -> dict[str, torch.Tensor]:
+    """One full update (losses, gradients, Adam step, targets, reset); each PaCo network's
+    task-weight gradient [T, K], keyed by network."""
+    torch.manual_seed(0)  # the same reparameterisation noise in every learner
+    fwd = learner.module.forward_train(batch)
+    grads = learner.compute_gradients(learner.compute_losses(fwd_out=fwd, batch=batch))
+    module = learner.module[DEFAULT_MODULE_ID].unwrapped()
+    task_grads = {name: grads[learner.get_param_ref(getattr(module, name).task_weights)].clone() for name in PACO_NETWORKS}
+    learner.apply_gradients(grads)
+    return task_grads
+
+
+@pytest.mark.usefixtures("ray_local")
+def test_maskout_zeroes_a_diverged_tasks_gradient_resets_its_weights_and_leaves_the_others():
+    masked, plain = paco_sac_learner(), paco_sac_learner(threshold=float("inf"))  # inf: never masks
+    plain.module.set_state(masked.module.get_state())
+    module = masked.module[DEFAULT_MODULE_ID].unwrapped()
+    before = {name: getattr(module, name).task_weights.detach().clone() for name in PACO_NETWORKS}
+    batch = sac_batch_with_a_diverged_task(3)
+    grads_masked, grads_plain = sac_update(masked, batch), sac_update(plain, batch)
+    assert int(masked.metrics.peek((DEFAULT_MODULE_ID, MASKED_TASKS))) == 1
+    assert int(plain.metrics.peek((DEFAULT_MODULE_ID, MASKED_TASKS))) == 0
+    others = torch.arange(MT10) != 3
+    after_plain = plain.module[DEFAULT_MODULE_ID].unwrapped()
+    for name in PACO_NETWORKS:
+        g = grads_masked[name]
+        assert not g[3].any(), name  # nothing of the diverged task's losses reaches its w_3 ...
+        assert grads_plain[name][3].abs().sum() > 0, name  # ... which it reaches without maskout
+        assert torch.allclose(g[others], grads_plain[name][others], rtol=1e-5, atol=1e-8), name  # the others: as without
+        w = getattr(module, name).task_weights.detach()
+        assert torch.equal(w[others], getattr(after_plain, name).task_weights.detach()[others]), name  # same step
+        # w_3 after the reset (which follows the step, as in the authors' code): a combination of the others' new w.
+        mix = torch.linalg.lstsq(w[others].T, w[3:4].T).solution.squeeze(1)  # [9]
+        assert torch.allclose(w[others].T @ mix, w[3], atol=1e-5) and not torch.allclose(w[3], before[name][3]), name
+
+
+def test_paco_maskout_settings_are_checked():
+    with pytest.raises(SettingError, match="paco_reset_method: 'reinit' is invalid; use one of 'interpolate', 'copy', 'none'"):
+        MTSACConfig().update_from_dict({"paco_reset_method": "reinit"})
+    with pytest.raises(SettingError, match="paco_task_loss_threshold"):
+        MTSACConfig().update_from_dict({"paco_task_loss_threshold": -1.0})
+
+
+def test_diverged_tasks_are_those_with_rows_above_the_threshold():
+    loss = torch.tensor([1.0, 3.0, 100.0, 200.0, 2.0, 4.0])
     task = torch.tensor([0, 0, 1, 1, 2, 2])
-    total, diverged = masked_task_mean(loss, task, num_tasks=4, threshold=50.0)
-    assert torch.equal(diverged, torch.tensor([False, True, False, False]))  # task 3 has no samples
-    assert torch.isclose(total, torch.tensor((2.0 + 0.0 + 3.0) / 3))
-    total.backward()
-    assert torch.equal(loss.grad, torch.tensor([1, 1, 0, 0, 1, 1]) / 6.0)  # nothing reaches the diverged task
-    same, none = masked_task_mean(loss.detach(), task, num_tasks=3, threshold=1e9)
-    assert torch.isclose(same, loss.detach().mean()) and not none.any()  # no divergence: the plain mean (equal counts)
+    assert torch.equal(diverged_tasks(loss, task, num_tasks=4, threshold=50.0), torch.tensor([False, True, False, False]))
+    assert not diverged_tasks(loss, task, num_tasks=4, threshold=1e9).any()  # task 3 has no rows: never diverged

@@ -18,6 +18,7 @@ from ray.rllib.algorithms.ppo import PPOConfig
 from ray.rllib.algorithms.sac import SACConfig
 from ray._common.deprecation import DEPRECATED_VALUE
 
+from rllib_moore.algorithms.paco_maskout import RESET_METHODS
 from rllib_moore.envs.multitask import check_env_config, env_config_rules, task_set_of
 from rllib_moore.modules.config import check_model_config, check_num_experts
 from rllib_moore.modules.experts import representation_size
@@ -92,6 +93,8 @@ MTSAC_RULES: dict[str, Rule] = {
     "steps_per_iteration": integer(1),
     "eval_protocol": choice("paper", "metaworld"),
     "store_replay_in_checkpoints": BOOL,
+    "paco_task_loss_threshold": POSITIVE,
+    "paco_reset_method": choice(*RESET_METHODS),
 }
 
 # Settings that validate() derives from the multi-task ones: written by hand they would be

@@ -9,6 +9,7 @@ What differs from RLlib's SAC, and why (the authors' settings: docs/authors_sett
   (1500) transitions, the actor and the temperatures only from `actor_warmup_per_task` (3000):
   before, their Adam steps are skipped (weights, moments and step count stay as they are);
 - one gradient update per vector step of all tasks (MT10: 1280 samples per 10 env steps);
+- with method: paco, PaCo's loss maskout and w-reset (algorithms/paco_maskout.py);
 - the actor, critic and alpha losses are summed and back-propagated once: the actor sees the
   critics through detached weights, the critic targets are computed without gradients,
   so each loss only reaches its own parameters.
@@ -44,10 +45,12 @@ from rllib_moore.algorithms.checks import check_config
 from rllib_moore.algorithms.common import MultiTaskConfigMixin, balance_envs, register_env_of, set_multitask_defaults
 from rllib_moore.algorithms.evaluation import EvaluatedWeightsSteps
 from rllib_moore.algorithms.guards import NonFiniteUpdateGuard
+from rllib_moore.algorithms.paco_maskout import KeepAllRows, TaskLossMaskout
 from rllib_moore.algorithms.precision import MixedPrecisionLearner
 from rllib_moore.algorithms.replay import TaskBalancedReplay
 from rllib_moore.envs.multitask import TASK_ID, task_set_of, with_trial_seed
 from rllib_moore.modules import sac_module as out
+from rllib_moore.modules.paco import PaCoNetwork
 from rllib_moore.modules.sac_module import INITIAL_ALPHA, MooreSACTorchRLModule
 
 REPLAY_STATE_FILE = "task_balanced_replay.pt"
@@ -80,6 +83,10 @@ class MTSACConfig(MultiTaskConfigMixin, SACConfig):
         self.eval_episodes_per_task = 10
         self.eval_protocol = "paper"  # or "metaworld": metaworld.evaluation, 50 episodes per task
         self.store_replay_in_checkpoints = True
+        # PaCo's loss maskout and w-reset (method: paco only; algorithms/paco_maskout.py): the
+        # authors' MT10 configuration.
+        self.paco_task_loss_threshold = 3e3
+        self.paco_reset_method = "interpolate"  # interpolate | copy | none
         set_multitask_defaults(self)
         # Each task's 10 episodes on 2 envs, 5 rounds: MT50's evaluation holds 100 Meta-World
         # envs (about 2 GB) instead of 500 (about 10 GB).
@@ -110,6 +117,8 @@ class MTSACConfig(MultiTaskConfigMixin, SACConfig):
         eval_protocol: str | None = None,
         store_replay_in_checkpoints: bool | None = None,
         learner_precision: str | None = None,
+        paco_task_loss_threshold: float | None = None,
+        paco_reset_method: str | None = None,
     ) -> "MTSACConfig":
         """Sets the multi-task settings (None keeps the current value)."""
         for name, value in dict(locals()).items():
@@ -146,6 +155,11 @@ class MTSACTorchLearner(MixedPrecisionLearner, NonFiniteUpdateGuard, TorchLearne
         if self.config.learner_num_threads:
             torch.set_num_threads(self.config.learner_num_threads)
         super().build()
+        module = self.module[DEFAULT_MODULE_ID].unwrapped()
+        self.maskout = KeepAllRows()  # PaCo's maskout and w-reset, for method: paco
+        if isinstance(module.actor, PaCoNetwork):
+            cfg = self.config
+            self.maskout = TaskLossMaskout(module.num_tasks, cfg.paco_task_loss_threshold, cfg.paco_reset_method, cfg.seed or 0)
 
     @override(TorchLearner)
     def before_gradient_based_update(self, *, timesteps: dict) -> None:
@@ -186,19 +200,23 @@ class MTSACTorchLearner(MixedPrecisionLearner, NonFiniteUpdateGuard, TorchLearne
         # Critics: soft Bellman targets; a terminal step does not bootstrap (truncation does).
         soft_next_value = fwd_out[out.TARGET_Q_NEXT] - alpha * fwd_out[out.NEXT_LOGP]
         target = batch[Columns.REWARDS] + config.gamma * (1.0 - batch[Columns.TERMINATEDS]) * soft_next_value
-        critic_loss = 0.5 * ((fwd_out[out.Q1] - target) ** 2).mean() + 0.5 * ((fwd_out[out.Q2] - target) ** 2).mean()
+        td1, td2 = (fwd_out[out.Q1] - target) ** 2, (fwd_out[out.Q2] - target) ** 2  # [B] each
+        # PaCo: the rows of a task whose critic loss diverged count as 0 in all three losses (else 1).
+        kept = self.maskout.rows_kept(0.5 * (td1 + td2), task)  # [B]
+        critic_loss = 0.5 * (td1 * kept).mean() + 0.5 * (td2 * kept).mean()
 
         # Actor: maximise min Q - alpha log pi (critics frozen inside the module's forward).
         logp = fwd_out[out.NEW_ACTION_LOGP]
-        actor_loss = (alpha * logp - fwd_out[out.Q_NEW_ACTION]).mean()
+        actor_loss = ((alpha * logp - fwd_out[out.Q_NEW_ACTION]) * kept).mean()
 
         # Temperatures: each task's alpha moves its policy entropy towards the target.
-        alpha_loss = -(log_alpha * (logp.detach() + self.target_entropy(module))).mean()
+        alpha_loss = -(log_alpha * (logp.detach() + self.target_entropy(module)) * kept).mean()
 
         self.metrics.log_dict(
             {
                 "critic_loss": critic_loss, "actor_loss": actor_loss, "alpha_loss": alpha_loss,
                 "alpha_mean": alpha.mean(), "q_mean": fwd_out[out.Q1].mean(), "entropy": -logp.mean(),
+                **self.maskout.metrics(),
             },
             key=module_id, window=1,
         )
@@ -226,6 +244,7 @@ class MTSACTorchLearner(MixedPrecisionLearner, NonFiniteUpdateGuard, TorchLearne
             for module_id in self.module.keys():
                 for main, target in self.module[module_id].unwrapped().get_target_network_pairs():
                     torch._foreach_lerp_(list(target.parameters()), list(main.parameters()), tau)
+                self.maskout.reset_(self.module[module_id].unwrapped())  # PaCo: the diverged tasks' w_c
 
 
 def update_segments(first: int, last: int, actor_warmup: int) -> list[tuple[int, int]]:

@@ -12,7 +12,8 @@ et al. 2025's 1.70M); on images the paper's CNN (one expert), tanh and the head_
 Init: the K parameter vectors are K independent PyTorch inits of the template; w_c is a random
 non-negative direction of unit norm (our choice), so theta_c starts at the template init's scale.
 The loss maskout (a task whose loss is above a threshold leaves the total loss) and the reset of a
-diverged task's w_c belong to the learner; the network gives `reset_task_weights_`.
+diverged task's w_c run in MTSAC's learner (algorithms/paco_maskout.py); the network gives
+`reset_task_weights_`.
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ from torch.func import functional_call
 from rllib_moore.modules.config import NetworkConfig
 from rllib_moore.modules.heads import _mlp
 from rllib_moore.modules.soft_modules import CNNEmbedding
+
+RESET_INTERPOLATE, RESET_COPY = "interpolate", "copy"  # PaCo's two w-reset rules (reset_task_weights_)
 
 
 def build_template(input_shape: tuple[int, ...], out_dim: int, cfg: NetworkConfig) -> nn.Module:
@@ -38,9 +41,9 @@ def build_template(input_shape: tuple[int, ...], out_dim: int, cfg: NetworkConfi
     return nn.Sequential(*layers, nn.Linear(dims[-1], out_dim))
 
 
-def random_task_weights(num_tasks: int, k: int) -> torch.Tensor:
+def random_task_weights(num_tasks: int, k: int, generator: torch.Generator | None = None) -> torch.Tensor:
     """[T, K]: per task a uniform non-negative vector scaled to unit norm."""
-    w = torch.rand(num_tasks, k)
+    w = torch.rand(num_tasks, k, generator=generator)
     return w / w.norm(dim=-1, keepdim=True)
 
 
@@ -87,16 +90,24 @@ class PaCoNetwork(nn.Module):
         return {name: t.view(shape) for name, t, shape in zip(self.names, torch.split(theta, sizes), self.shapes)}
 
     @torch.no_grad()
-    def reset_task_weights_(self, diverged: torch.Tensor) -> None:
-        """PaCo's reset: w_c of every task where diverged [T] (bool) holds becomes the mean w of the
-        other tasks (a new random w_c where every task diverged)."""
-        diverged = diverged.to(self.task_weights.device)
-        if diverged.all():
-            self.task_weights.copy_(random_task_weights(self.num_tasks, self.task_weights.shape[1]))
-            return
-        mean = self.task_weights[~diverged].mean(dim=0)  # [K]
-        self.task_weights[diverged] = mean
-
+    def reset_task_weights_(self, diverged: torch.Tensor, method: str = RESET_INTERPOLATE,
+                            generator: torch.Generator | None = None) -> None:
+        """PaCo's w-reset (the authors' code): w_c of every task where diverged [T] (bool) holds
+        becomes a random convex combination of the other tasks' w ("interpolate", the authors'
+        MT10 setting) or a copy of one other task's w chosen at random ("copy"); where every task
+        diverged, every w_c is drawn anew (random_task_weights; our choice: the authors' code has
+        no rule for it). No host sync: the learner calls it after every PaCo update."""
+        w = self.task_weights  # [T, K]
+        diverged = diverged.to(w.device)
+        normal = (~diverged).to(w.dtype)  # [T]
+        r = torch.rand(self.num_tasks, self.num_tasks, generator=generator).to(w.device) * normal  # [T, T]: on normal tasks
+        if method == RESET_COPY:
+            mix = nn.functional.one_hot(r.argmax(dim=1), self.num_tasks).to(w.dtype) * normal  # one other task each
+        else:
+            mix = r / r.sum(dim=1, keepdim=True).clamp_min(torch.finfo(w.dtype).tiny)  # convex weights
+        redrawn = random_task_weights(self.num_tasks, w.shape[1], generator).to(w.device)
+        fresh = torch.where(diverged.all(), redrawn, mix @ w)  # [T, K]
+        w.copy_(torch.where(diverged[:, None], fresh, w))
 
 def build_paco(spec, cfg: NetworkConfig) -> nn.Module:
     """PaCo for spec (modules/methods.py's NetworkSpec)."""
