@@ -51,3 +51,32 @@ def test_num_seeds_and_config_override_every_experiment():
         config = spec["config"]
         assert config["seed"] == {"grid_search": [0, 1]} and config["steps_per_task"] == 500
         assert config["model_config"]["num_experts"] == 3 and "heads" in config["model_config"]  # merged, not replaced
+
+
+@pytest.mark.parametrize("scenario, k", [("mt5", 3), ("mt7", 4)])
+def test_issue_21_comparisons_are_moore_moe_mtppo_multi_head_seeds_0_to_4(scenario, k):
+    experiments = load_experiments(str(ROOT / f"tuned_examples/sweeps/minigrid_{scenario}_comparison.yaml"))
+    assert list(experiments) == [f"{scenario}-comparison"]
+    spec = experiments[f"{scenario}-comparison"]
+    assert spec["env"] == f"minigrid/{scenario.upper()}" and spec["stop"] == {"training_iteration": 100}
+    grid = expand_grid(spec["config"])
+    assert {(v["seed"], v["model_config"]["method"]) for v in grid} == {
+        (s, m) for s in range(5) for m in ("moore", "moe", "single_expert")}
+    assert {(v["model_config"]["num_experts"], v["model_config"]["heads"]) for v in grid} == {(k, "multi")}
+    assert all(v.get("learner_precision", "fp32") == "fp32" for v in grid)
+
+
+@pytest.mark.parametrize("base, novel, k", [("mt3", "mt5", 2), ("mt5", "mt7", 3)])
+def test_issue_21_transfer_sweeps_with_five_seeds(base, novel, k):
+    path = str(ROOT / f"tuned_examples/sweeps/minigrid_transfer_{base}_{novel}.yaml")
+    experiments = load_experiments(path, Overrides(num_seeds=5))  # the issue's command: --num-seeds 5
+    assert list(experiments) == [f"{base}-base", f"{novel}-transfer", f"{novel}-scratch"]
+    envs = [experiments[name]["env"] for name in experiments]
+    assert envs == [f"minigrid/{base.upper()}", f"minigrid/{novel.upper()}-novel", f"minigrid/{novel.upper()}-novel"]
+    for name, spec in experiments.items():
+        grid = expand_grid(spec["config"])
+        assert {(v["seed"], v["model_config"]["method"]) for v in grid} == {(s, m) for s in range(5) for m in ("moore", "moe")}
+        assert {(v["model_config"]["num_experts"], v["model_config"]["heads"]) for v in grid} == {(k, "multi")}
+        transfer = {str(v["model_config"].get("transfer_from")) for v in grid}
+        assert transfer == ({str({"experiment": f"{base}-base"})} if name.endswith("transfer") else {"None"})
+        assert spec["checkpoint_config"]["checkpoint_at_end"] is True and spec["stop"] == {"training_iteration": 100}

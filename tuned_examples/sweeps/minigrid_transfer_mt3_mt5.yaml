@@ -5,8 +5,13 @@
 #    trial loads the experts (actor and critic) of the base trial with the same seed and method,
 #    frozen, with a fresh task encoder and new heads;
 # 3. mt5-scratch: MOORE / MOE on the novel tasks from scratch.
-# Cut it down with --num-seeds 3 and --max-concurrent-trials N; `rllib report
-# ray_results/<experiment>` makes the figures and the table.
+# Cut it down with --num-seeds N and --max-concurrent-trials N. Issue 21's run is seeds 0-4, one
+# trial at a time (fp32, MTPPO's default), the base checkpoints outside the repository:
+#   rllib train file tuned_examples/sweeps/minigrid_transfer_mt3_mt5.yaml --num-seeds 5 \
+#     --max-concurrent-trials 1 --storage-path /work/results/transfer_mt3_mt5   (then --resume)
+# `rllib report /work/results/transfer_mt3_mt5` reads all three experiments: the novel tasks'
+# methods are moore/multi+transfer(mt3-base) and moe/multi+transfer(mt3-base) (Transfer-MOORE,
+# Transfer-MOE) against moore/multi and moe/multi from scratch.
 mt3-base:
   run: MTPPO
   env: minigrid/MT3

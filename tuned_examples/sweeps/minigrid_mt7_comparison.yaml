@@ -1,0 +1,26 @@
+# Issue 21's MT7 comparison, sized for the 2-core machine: MOORE, MOE and MTPPO (one expert),
+# multi-head, k = 4, seeds 0-4, the full schedule (100 iterations x 2000 vector steps x 7 tasks =
+# 1400k env steps, evaluated every iteration); fp32 learner (MTPPO's default: bf16 was slower on
+# MT3 here and not shown to leave its learning unchanged, docs/results/mt3_precision/). The 30-seed
+# version with single heads and PCGrad is minigrid_mt7_methods.yaml. One trial at a time
+# (--max-concurrent-trials 1), --resume after an interruption; `rllib report ray_results/mt7-comparison`
+# makes the figures and rliable's tables.
+mt7-comparison:
+  run: MTPPO
+  env: minigrid/MT7
+  stop:
+    training_iteration: 100
+  checkpoint_config:
+    checkpoint_at_end: true
+  config:
+    seed:
+      grid_search: [0, 1, 2, 3, 4]
+    model_config:
+      method:
+        grid_search: [moore, moe, single_expert]
+      num_experts: 4
+      heads: multi
+    evaluation_num_env_runners: 1
+    evaluation_parallel_to_training: true
+    restart_failed_env_runners: true
+    learner_num_threads: 2   # one trial at a time: the learner takes both cores
