@@ -1,4 +1,5 @@
-"""The method registry (modules/methods.py), the width and depth settings, and `rllib list --params`."""
+"""The method registry (modules/methods.py), the width and depth settings, `rllib list --params`, and per
+method: a checkpoint round-trip, transfer, and one `rllib train file` iteration of both algorithms."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 from ray.rllib.core.columns import Columns
-from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+from ray.rllib.core.rl_module.rl_module import RLModule, RLModuleSpec
 from torch import nn
 
 from rllib_moore.cli import main
@@ -16,6 +17,7 @@ from rllib_moore.modules.experts import representation_size
 from rllib_moore.modules.methods import METHOD_BUILDERS, NetworkSpec, register_method
 from rllib_moore.modules.ppo_module import MoorePPOTorchRLModule
 from rllib_moore.modules.sac_module import MooreSACTorchRLModule
+from rllib_moore.modules.transfer import shared_parameters
 from rllib_moore.rules import SettingError
 
 B, T, OBS_DIM, ACT_DIM, NUM_ACTIONS = 6, 3, 39, 4, 7
@@ -147,3 +149,84 @@ def test_list_params_prints_every_method_on_mt10_mt50_and_mt3(capsys):
     critics = 2 * (4 * mlp_params((OBS_DIM + ACT_DIM, 400, 400, 400)) + 10 * 4 + 10 * mlp_params((400, 1)))
     assert rows[("metaworld/MT10-rand", "moore")] == ["4", f"{actor:,}", f"{critics:,}", f"{actor + critics:,}"]
     assert rows[("metaworld/MT10-rand", "mtmhsac")][1] == f"{mlp_params((OBS_DIM + 10, 400, 400, 400)) + 10 * mlp_params((400, 8)):,}"
+
+
+def minigrid_batch(num_tasks: int = T) -> dict:
+    return {Columns.OBS: {"obs": torch.randint(0, 6, (B, 3, 7, 7)).float(), "task_id": torch.arange(B) % num_tasks}}
+
+
+@pytest.mark.parametrize("method", BUILT_IN)
+def test_checkpoint_round_trip_gives_the_same_outputs(method, minigrid_space, tmp_path):
+    """save_to_path + RLModule.from_checkpoint: the same actor and critic outputs, both algorithms' modules."""
+    torch.manual_seed(0)
+    ppo = ppo_module(minigrid_space, method=method, num_experts=2)
+    sac = sac_module(method=method, num_experts=2, expert_hidden=[64, 64], embedding_hidden=[64, 64])
+    ppo_loaded = RLModule.from_checkpoint(ppo.save_to_path(str(tmp_path / "ppo")))
+    sac_loaded = RLModule.from_checkpoint(sac.save_to_path(str(tmp_path / "sac")))
+    images = minigrid_batch()
+    with torch.no_grad():
+        assert torch.equal(ppo_loaded.forward_train(images)[Columns.ACTION_DIST_INPUTS], ppo.forward_train(images)[Columns.ACTION_DIST_INPUTS])
+        assert torch.equal(ppo_loaded.compute_values(images), ppo.compute_values(images))
+        obs, task = torch.randn(B, OBS_DIM), torch.arange(B) % T
+        assert torch.equal(sac_loaded.actor_outputs(obs, task), sac.actor_outputs(obs, task))
+        q_batch = {Columns.OBS: obs, Columns.ACTIONS: torch.rand(B, ACT_DIM) * 2 - 1, "task_id": task}
+        assert torch.equal(sac_loaded.compute_q_values(q_batch), sac.compute_q_values(q_batch))
+        assert torch.equal(sac_loaded.log_alpha, sac.log_alpha)
+
+
+@pytest.mark.parametrize("method", BUILT_IN)
+def test_transfer_freezes_each_methods_shared_part_and_trains_its_task_part(method, minigrid_space, tmp_path):
+    """A 3-task base module's shared part (modules/transfer.py's TRANSFERRED) in a 2-task module: copied and
+    frozen; the task-specific rest is the new module's own and gets the gradient."""
+    torch.manual_seed(0)
+    base = ppo_module(minigrid_space, method=method, num_experts=2)
+    novel = gym.spaces.Dict({"obs": minigrid_space["obs"], "task_id": gym.spaces.Discrete(2)})
+    new = ppo_module(novel, method=method, num_experts=2, transfer_from=base.save_to_path(str(tmp_path / "base")))
+    new.forward_train(minigrid_batch(2))[Columns.ACTION_DIST_INPUTS].square().sum().backward()
+    for name in ("actor", "critic"):
+        shared = shared_parameters(getattr(new, name), method)
+        saved = shared_parameters(getattr(base, name), method)
+        assert shared and all(torch.equal(p, saved[k]) and not p.requires_grad for k, p in shared.items()), name
+        rest = {k: p for k, p in getattr(new, name).named_parameters() if k not in shared}
+        assert rest and all(p.requires_grad for p in rest.values()), name
+    assert all(p.grad is None for p in shared_parameters(new.actor, method).values())
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for k, p in new.actor.named_parameters())
+
+
+def test_transfer_of_a_method_without_a_known_shared_part_is_refused(registered_dummy, minigrid_space, tmp_path):
+    base = ppo_module(minigrid_space, method=registered_dummy)
+    with pytest.raises(ValueError, match="method 'task_bias_linear' has no known shared part to transfer; use one of moore, moe"):
+        ppo_module(minigrid_space, method=registered_dummy, transfer_from=base.save_to_path(str(tmp_path / "base")))
+
+
+def test_one_rllib_train_file_iteration_of_every_method_and_of_paco_sac(tmp_path):
+    """MTPPO on MiniGrid MT3 with every built-in method and MTSAC on MT10 with PaCo (its maskout in the
+    learner), one tiny iteration each, local mode. (Every method's SAC module: the tests above.)"""
+    import json
+
+    from test_cli import rllib
+
+    quiet = {"evaluation_interval": 2, "evaluation_num_env_runners": 0, "evaluation_parallel_to_training": False,
+             "eval_episodes_per_task": 1}  # interval 2: the one iteration runs no evaluation
+    spec = {
+        "ppo": {"run": "MTPPO", "env": "minigrid/MT3", "stop": {"training_iteration": 1},
+                "config": {**quiet, "steps_per_task": 16, "minibatch_size_per_task": 8, "num_epochs": 1,
+                           "model_config": {"method": {"grid_search": list(BUILT_IN)}, "num_experts": 2}}},
+        "sac": {"run": "MTSAC", "env": "metaworld/MT10-rand", "stop": {"training_iteration": 1},
+                "config": {**quiet, "eval_envs_per_task": 1, "steps_per_iteration": 20, "batch_size_per_task": 4,
+                           "replay_capacity_per_task": 100, "learning_starts_per_task": 10, "actor_warmup_per_task": 15,
+                           "model_config": {"method": "paco", "expert_hidden": [32, 32], "num_parameter_sets": 2}}},
+    }
+    (tmp_path / "methods.yaml").write_text(json.dumps(spec))  # JSON is YAML
+    res = rllib("train", "file", str(tmp_path / "methods.yaml"), "--local-mode", "--storage-path", str(tmp_path / "results"),
+                "--ray-num-cpus", "2", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    trained = {}
+    for params in (tmp_path / "results").glob("*/*/params.json"):
+        result = json.loads((params.parent / "result.json").read_text().splitlines()[-1])
+        trained[params.parent.parent.name, json.loads(params.read_text())["model_config"]["method"]] = result
+    assert set(trained) == {*(("ppo", m) for m in BUILT_IN), ("sac", "paco")}
+    for (name, method), result in trained.items():
+        learner = result["learners"]["default_policy"]
+        assert result["training_iteration"] == 1 and np.isfinite(learner["policy_loss" if name == "ppo" else "critic_loss"]), method
+    assert trained["sac", "paco"]["learners"]["default_policy"]["paco_masked_tasks"] == 0  # the maskout ran, masked nothing

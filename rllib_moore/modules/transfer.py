@@ -1,8 +1,16 @@
-"""The module side of the transfer setting: a base run's experts, loaded from its saved RLModule, frozen.
+"""The module side of the transfer setting: a base run's shared part, loaded from its saved RLModule, frozen.
 
-The actor's and the critic's experts are copied from the saved module and get requires_grad=False
-(the optimisers leave them out); the task encoder and the heads stay the new module's own, freshly
-initialised for its tasks. Finding the base run's checkpoint is rllib_moore/transfer.py's job.
+What each method shares across tasks (copied from the saved module into the actor and the critic,
+requires_grad=False, so the optimisers leave it out) and what is task-specific (the new module's
+own, freshly initialised for its tasks) is TRANSFERRED below:
+- moore, moe, single_expert: the experts; new task encoder and heads (the paper's Transfer-MOORE / -MOE);
+- care: the k encoders; new task context, attention and heads;
+- film: the trunk (the modulated layers); new task context, FiLM generators and heads;
+- soft_modules: the base network (the state embedding f(s) and the module layers); new routing
+  network (its task embedding h(c) included) and heads;
+- paco: the parameter sets Phi; new composition weights w_c (PaCo's own way to add tasks).
+A method not in the table (one added with register_method) is refused with a one-line error.
+Finding the base run's checkpoint is rllib_moore/transfer.py's job.
 """
 
 from __future__ import annotations
@@ -14,20 +22,54 @@ import torch
 from ray.rllib.core.rl_module.rl_module import RLModule
 
 from rllib_moore.envs.multitask import OBS
+from rllib_moore.modules.config import NetworkConfig
 
 MODULE_PATH = ("learner_group", "learner", "rl_module", "default_policy")  # the RLModule in an algorithm checkpoint
 CTOR_FILE = "class_and_ctor_args.pkl"  # what RLlib writes beside every saved component
-EXPERT_NETWORKS = ("actor", "critic")
+TRANSFER_NETWORKS = ("actor", "critic")
+# Per method: the parameter-name prefixes of the shared (transferred, frozen) part of each network.
+TRANSFERRED: dict[str, tuple[str, ...]] = {
+    "moore": ("experts",),
+    "moe": ("experts",),
+    "single_expert": ("experts",),
+    "care": ("experts",),
+    "film": ("trunk",),
+    "soft_modules": ("state_embedding", "layers"),
+    "paco": ("parameter_sets",),
+}
+
+
+def shared_parameters(network: torch.nn.Module, method: str) -> dict[str, torch.nn.Parameter]:
+    """The network's parameters of the method's shared part, by name."""
+    prefixes = TRANSFERRED[method]
+    return {name: p for name, p in network.named_parameters()
+            if any(name == q or name.startswith(q + ".") for q in prefixes)}
+
+
+def method_of(module: torch.nn.Module) -> str:
+    """The model_config.method a module was built with."""
+    return NetworkConfig.from_model_config(module.model_config or {}).method
 
 
 def load_frozen_experts(module: torch.nn.Module, checkpoint: str) -> None:
-    """Copies a saved module's actor and critic experts into `module` and freezes them."""
+    """Copies a saved module's shared part (TRANSFERRED) of the actor and the critic into `module` and freezes it."""
+    method = method_of(module)
+    check_method_transfers(method)
     source = load_saved_module(checkpoint)
     check_transferable(source, module, checkpoint)
-    for name in EXPERT_NETWORKS:
-        experts = getattr(module, name).experts
-        experts.load_state_dict(getattr(source, name).experts.state_dict())
-        experts.requires_grad_(False)
+    for name in TRANSFER_NETWORKS:
+        saved = shared_parameters(getattr(source, name), method)
+        with torch.no_grad():
+            for key, p in shared_parameters(getattr(module, name), method).items():
+                p.copy_(saved[key])
+                p.requires_grad_(False)
+
+
+def check_method_transfers(method: str) -> None:
+    """ValueError (one line) for a method whose shared part is not known."""
+    if method not in TRANSFERRED:
+        raise ValueError(f"transfer_from: method '{method}' has no known shared part to transfer; "
+                         f"use one of {', '.join(TRANSFERRED)} or drop transfer_from")
 
 
 def saved_module_dir(checkpoint: str | Path) -> Path:
@@ -58,26 +100,28 @@ def _saved_class(module_dir: Path) -> type | None:
 
 
 def check_transferable(source: torch.nn.Module, target: torch.nn.Module, checkpoint: str) -> None:
-    """ValueError (one line, with the fix) if the source's experts cannot serve the target."""
-    if not all(hasattr(getattr(source, n, None), "experts") for n in EXPERT_NETWORKS):
+    """ValueError (one line, with the fix) if the source's shared part cannot serve the target."""
+    if not all(hasattr(source, n) for n in TRANSFER_NETWORKS) or not hasattr(source, "model_config"):
         raise ValueError(
-            f"transfer_from: {checkpoint} holds a {type(source).__name__} without actor and critic experts; "
+            f"transfer_from: {checkpoint} holds a {type(source).__name__} without an actor and a critic; "
             f"pass a checkpoint of a full trained MTPPO module")
-    src_cfg, dst_cfg = source.actor.cfg, target.actor.cfg
-    if src_cfg.method != dst_cfg.method:
+    src_method, dst_method = method_of(source), method_of(target)
+    if src_method != dst_method:
         raise ValueError(
-            f"transfer_from: {checkpoint} was trained with method {src_cfg.method}, this run uses "
-            f"{dst_cfg.method}; set method: {src_cfg.method} or pass a {dst_cfg.method} checkpoint")
+            f"transfer_from: {checkpoint} was trained with method {src_method}, this run uses "
+            f"{dst_method}; set method: {src_method} or pass a {dst_method} checkpoint")
     src_obs, dst_obs = source.observation_space[OBS].shape, target.observation_space[OBS].shape
     if src_obs != dst_obs:
         raise ValueError(
             f"transfer_from: {checkpoint} was trained on observations of shape {src_obs}, this run's are "
             f"{dst_obs}; transfer between task sets with the same observation space")
-    for name in EXPERT_NETWORKS:
-        src, dst = getattr(source, name).experts.state_dict(), getattr(target, name).experts.state_dict()
-        for key, value in dst.items():
+    part = " and ".join(TRANSFERRED[dst_method])
+    for name in TRANSFER_NETWORKS:
+        src = shared_parameters(getattr(source, name), src_method)
+        for key, value in shared_parameters(getattr(target, name), dst_method).items():
             if key not in src or src[key].shape != value.shape:
                 got = tuple(src[key].shape) if key in src else "nothing"
                 raise ValueError(
-                    f"transfer_from: {checkpoint}'s {name} experts do not fit ({key}: {got} vs "
-                    f"{tuple(value.shape)}); use the same num_experts ({src_cfg.k}) as the base run")
+                    f"transfer_from: {checkpoint}'s {name} {part} do not fit ({key}: {got} vs "
+                    f"{tuple(value.shape)}); use the base run's network settings (method {src_method}, "
+                    f"num_experts {NetworkConfig.from_model_config(source.model_config or {}).k}, the same widths)")
