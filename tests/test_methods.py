@@ -230,3 +230,19 @@ def test_one_rllib_train_file_iteration_of_every_method_and_of_paco_sac(tmp_path
         learner = result["learners"]["default_policy"]
         assert result["training_iteration"] == 1 and np.isfinite(learner["policy_loss" if name == "ppo" else "critic_loss"]), method
     assert trained["sac", "paco"]["learners"]["default_policy"]["paco_masked_tasks"] == 0  # the maskout ran, masked nothing
+
+
+@pytest.mark.parametrize("task_set", ["mt10", "mt50"])
+def test_the_methods_sweeps_run_every_method_with_10_seeds(task_set):
+    """tuned_examples/sweeps/mt{10,50}_methods.yaml, read and checked as `rllib train file` does."""
+    from pathlib import Path
+
+    from rllib_moore.spec import expand_grid, load_experiments
+
+    path = Path(__file__).resolve().parents[1] / "tuned_examples" / "sweeps" / f"{task_set}_methods.yaml"
+    seeds: dict[str, set] = {}
+    for spec in load_experiments(str(path)).values():
+        assert spec["env"] == f"metaworld/{task_set.upper()}-rand"
+        for variant in expand_grid(spec["config"]):
+            seeds.setdefault(variant["model_config"]["method"], set()).add(variant["seed"])
+    assert seeds == {m: set(range(10)) for m in BUILT_IN}
