@@ -55,6 +55,7 @@ COMMON_RULES: dict[str, Rule] = {
     "learner_num_threads": integer(1) | NONE,
     "learner_precision": choice("fp32", "bf16"),
     "max_consecutive_nonfinite_updates": integer(0),
+    "reset_envs_each_iteration": BOOL,
 }
 
 MTPPO_RULES: dict[str, Rule] = {

@@ -51,6 +51,10 @@ def set_multitask_defaults(config: AlgorithmConfig) -> None:
     # True turns RLlib's own check off: it tests every parameter's gradient with a host sync
     # before each optimiser step. Our guard (algorithms/guards.py) skips such steps without one.
     config.torch_skip_nan_gradients = True
+    # True: every sub-env starts a new episode at the start of each iteration, seeded from the run's
+    # seed and the iteration (the authors' protocol; a resume is then exact for every env, also
+    # the MuJoCo ones a checkpoint cannot save: rllib_moore/algorithms/run_state.py).
+    config.reset_envs_each_iteration = False
 
 
 def register_env_of(config: AlgorithmConfig) -> None:

@@ -8,6 +8,10 @@ and replaces the per-step connectors with the few tensor ops they amount to for 
 modules: batch the Dict observations, forward_exploration, sample from the action
 distribution (rllib_moore/modules/action_sampling.py). Episodes are returned exactly as SingleAgentEnvRunner returns them.
 
+Checkpoints carry what sampling continues from (run_state.py): the process's generators (a
+remote runner's; the driver's are the algorithm's), the sub-envs, their ongoing episodes and the
+evaluation's envs, so a restored runner samples what the uninterrupted one would have.
+
 A sub-env whose step raises is handled as RLlib does with `restart_failed_sub_environments`:
 the vector env is recreated, the call's episodes are dropped and sampling starts over, so the
 batch stays balanced over tasks; without the setting the error propagates (and
@@ -18,7 +22,9 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import pickle
 
+import cloudpickle
 import numpy as np
 import torch
 from ray.rllib.core.columns import Columns
@@ -28,10 +34,31 @@ from ray.rllib.utils.annotations import override
 from ray.rllib.utils.metrics import WEIGHTS_SEQ_NO
 from threadpoolctl import threadpool_limits
 
+from rllib_moore.algorithms.run_state import (
+    BetweenEpisodesPickler, env_state, iteration_env_seed, process_rng_state, restore_env, set_process_rng_state,
+)
 from rllib_moore.modules.action_sampling import exploration_dist_inputs, sample_actions
 
 logger = logging.getLogger(__name__)
 RECREATED_ENVS_SEED_STRIDE = 1_000_003  # seed offset of the n-th recreation of a runner's envs
+SAMPLING_STATE = "sampling_state"  # env runner state key: what its sampling continues from
+
+
+def evaluator_state(evaluator) -> bytes:
+    """A PerTaskEvaluator (evaluation.py) pickled with its envs and generator. Its envs are saved
+    between evaluations, where every episode has ended, so their next reset rebuilds the whole
+    simulation: a Meta-World env is pickled without its MjModel and MjData (44 MB each), which its
+    own __setstate__ rebuilds from the model file (run_state.BetweenEpisodesPickler)."""
+    return BetweenEpisodesPickler.dumps((evaluator, [id(env) for env in evaluator.slot_envs]))
+
+
+def restore_evaluator(blob: bytes):
+    """The PerTaskEvaluator evaluator_state() pickled (its first-reset seeds, keyed by id(env),
+    re-keyed by the unpickled envs)."""
+    evaluator, env_ids = cloudpickle.loads(blob)
+    seeds = evaluator._first_seeds
+    evaluator._first_seeds = {id(env): seeds[old] for old, env in zip(env_ids, evaluator.slot_envs) if old in seeds}
+    return evaluator
 
 
 @contextlib.contextmanager
@@ -60,6 +87,68 @@ class MultiTaskEnvRunner(SingleAgentEnvRunner):
             )
         with single_threaded():
             return self._sample_pinned(num_timesteps, force_reset)
+
+    def begin_iteration(self, iteration: int, reset: bool) -> None:
+        """Called as iteration `iteration` (0-based) starts: with `reset` (reset_envs_each_iteration),
+        or after a restore that could not bring the envs back, every sub-env starts a new episode
+        from the iteration's seed (run_state.iteration_env_seed)."""
+        if not (reset or getattr(self, "_reset_pending", False)) or self.env is None:
+            return
+        self._reset_pending = False
+        envs = self.env.unwrapped.envs
+        self._reset_sub_envs(envs, iteration_env_seed(self._first_sub_env_seed(len(envs)), iteration))
+
+    @override(SingleAgentEnvRunner)
+    def get_state(self, components=None, *, not_components=None, **kwargs) -> dict:
+        """RLlib's env runner state plus what sampling continues from (SAMPLING_STATE)."""
+        state = super().get_state(components, not_components=not_components, **kwargs)
+        if self._check_component(SAMPLING_STATE, components, not_components):
+            state[SAMPLING_STATE] = self._sampling_state()
+        return state
+
+    @override(SingleAgentEnvRunner)
+    def set_state(self, state: dict) -> None:
+        super().set_state(state)
+        if SAMPLING_STATE in state:
+            self._set_sampling_state(state[SAMPLING_STATE])
+
+    def _sampling_state(self) -> dict:
+        """The sub-envs (None for one that cannot be saved exactly), their ongoing episodes and
+        observations, the evaluation's envs and generator, and a remote runner's generators."""
+        envs = self.env.unwrapped.envs if self.env is not None else []
+        started = not self._needs_initial_reset and getattr(self, "_obs", None) is not None
+        evaluator = getattr(self, "_per_task_evaluator", None)
+        return {
+            "worker_index": self.worker_index,
+            "process_rng": process_rng_state() if self.worker_index else None,  # the driver's: the algorithm's
+            "envs": [env_state(env) for env in envs] if started else None,
+            "episodes": pickle.dumps((self._ongoing_episodes, self._obs)) if started else None,
+            "env_recreations": getattr(self, "_env_recreations", 0),
+            "evaluator": None if evaluator is None else evaluator_state(evaluator),
+        }
+
+    def _set_sampling_state(self, state: dict) -> None:
+        """Restores _sampling_state() (only a checkpoint of this same runner: RLlib also sends the
+        local runner's state to restarted remote runners)."""
+        if state["worker_index"] != self.worker_index:
+            return
+        if state["process_rng"] is not None:
+            set_process_rng_state(state["process_rng"])
+        self._env_recreations = state["env_recreations"]
+        if state["evaluator"] is not None:
+            self._per_task_evaluator = restore_evaluator(state["evaluator"])
+        if state["envs"] is None or self.env is None:
+            return  # not yet sampled: the first call resets as a new runner's does
+        vector_env = self.env.unwrapped
+        if all(blob is not None for blob in state["envs"]):
+            vector_env.envs = [restore_env(blob) for blob in state["envs"]]
+            self._ongoing_episodes, self._obs = pickle.loads(state["episodes"])
+            self._ongoing_episodes_for_metrics.clear()
+            self._needs_initial_reset = False
+        else:  # an env that cannot be saved: new episodes from the next iteration's seed
+            self._needs_initial_reset = False
+            self._obs = None
+            self._reset_pending = True
 
     def _sample_pinned(self, num_timesteps: int, force_reset: bool) -> list:
         """Steps every pinned sub-env until num_timesteps env steps are taken."""

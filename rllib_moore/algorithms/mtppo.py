@@ -46,6 +46,7 @@ from rllib_moore.algorithms.evaluation import EvaluatedWeightsSteps
 from rllib_moore.algorithms.guards import NonFiniteUpdateGuard
 from rllib_moore.algorithms.pcgrad import pcgrad_mean
 from rllib_moore.algorithms.precision import MixedPrecisionLearner
+from rllib_moore.algorithms.run_state import ResumableRun
 from rllib_moore.envs.multitask import OBS, TASK_ID, task_set_of
 from rllib_moore.modules.network import MooreNetwork
 from rllib_moore.modules.precision import float32_under_autocast
@@ -553,7 +554,7 @@ class MTPPOTorchLearner(MixedPrecisionLearner, NonFiniteUpdateGuard, PPOTorchLea
         return {ref: chunk.view_as(p) for ref, p, chunk in zip(reached, params, chunks)}
 
 
-class MTPPO(EvaluatedWeightsSteps, PPO):
+class MTPPO(ResumableRun, EvaluatedWeightsSteps, PPO):
     """PPO with MTPPOConfig's defaults and learner."""
 
     @classmethod

@@ -47,6 +47,7 @@ from rllib_moore.algorithms.evaluation import EvaluatedWeightsSteps
 from rllib_moore.algorithms.guards import NonFiniteUpdateGuard
 from rllib_moore.algorithms.paco_maskout import KeepAllRows, TaskLossMaskout
 from rllib_moore.algorithms.precision import MixedPrecisionLearner
+from rllib_moore.algorithms.run_state import ResumableRun
 from rllib_moore.algorithms.replay import TaskBalancedReplay
 from rllib_moore.envs.multitask import TASK_ID, task_set_of, with_trial_seed
 from rllib_moore.modules import sac_module as out
@@ -256,7 +257,7 @@ def update_segments(first: int, last: int, actor_warmup: int) -> list[tuple[int,
     return [(start, end - start) for start, end in ((first, split), (split, last + 1)) if end > start]
 
 
-class MTSAC(EvaluatedWeightsSteps, SAC):
+class MTSAC(ResumableRun, EvaluatedWeightsSteps, SAC):
     """SAC with a task-balanced replay in the driver and one update per vector step."""
 
     @classmethod
@@ -330,14 +331,55 @@ class MTSAC(EvaluatedWeightsSteps, SAC):
         path = super().save_to_path(path, *args, **kwargs)
         if self.config.store_replay_in_checkpoints:
             state = {"replay": self.replay.get_state(), "steps_per_task": self._steps_per_task}
-            torch.save(state, os.path.join(path, REPLAY_STATE_FILE))
+            save_atomically(state, os.path.join(path, REPLAY_STATE_FILE))
         return path
 
     @override(SAC)
     def restore_from_path(self, path, *args, **kwargs) -> None:
         super().restore_from_path(path, *args, **kwargs)
+        if args or kwargs.get("component"):
+            return
         file = os.path.join(str(path), REPLAY_STATE_FILE)
-        if os.path.exists(file) and not args and not kwargs.get("component"):
-            state = torch.load(file, weights_only=False)
-            self.replay.set_state(state["replay"])
-            self._steps_per_task = state["steps_per_task"]
+        if not os.path.exists(file):
+            if self.config.store_replay_in_checkpoints:
+                raise FileNotFoundError(
+                    f"checkpoint '{path}' has no {REPLAY_STATE_FILE}, which its run writes "
+                    "(store_replay_in_checkpoints); restore a complete checkpoint, e.g. the trial's previous one")
+            return
+        state = load_replay_file(file)
+        self.replay.set_state(state["replay"])
+        self._steps_per_task = int(state["steps_per_task"])
+
+
+def save_atomically(state: dict, file: str) -> None:
+    """torch.save to a temporary file beside `file`, flushed to disk, then renamed over it: a
+    reader finds the old file or the whole new one, never a part."""
+    tmp = f"{file}.tmp-{os.getpid()}"
+    try:
+        with open(tmp, "wb") as f:
+            torch.save(state, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, file)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def load_replay_file(file: str) -> dict:
+    """A replay file of save_to_path, loaded with weights_only=True (tensors and plain containers;
+    an older file's numpy arrays through torch's allow-list of numpy's array types)."""
+    import pickle
+
+    import numpy as np
+
+    numpy_types = [np._core.multiarray._reconstruct, np.ndarray, np.dtype, type(np.dtype(np.float32)),
+                   type(np.dtype(np.int64)), type(np.dtype(np.uint32))]
+    try:
+        try:
+            return torch.load(file, weights_only=True)
+        except pickle.UnpicklingError:  # an older file's numpy arrays
+            with torch.serialization.safe_globals(numpy_types):
+                return torch.load(file, weights_only=True)
+    except (pickle.UnpicklingError, EOFError, RuntimeError) as error:
+        raise ValueError(f"{file} is not a complete replay file ({error}); restore the trial's previous checkpoint") from error
