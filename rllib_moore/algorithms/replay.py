@@ -23,8 +23,13 @@ class TaskBalancedReplay:
         self.num_tasks, self.capacity = num_tasks, capacity_per_task
         shape = {Columns.OBS: (obs_dim,), Columns.ACTIONS: (act_dim,), Columns.REWARDS: (),
                  Columns.NEXT_OBS: (obs_dim,), Columns.TERMINATEDS: ()}
-        # torch.empty only reserves memory: pages are touched as the buffers fill.
-        self.storage = {c: torch.empty((num_tasks, capacity_per_task, *s)) for c, s in shape.items()}
+        # np.empty only reserves memory: pages are touched as the buffers fill (torch.empty would
+        # fill all of it with NaN under torch.use_deterministic_algorithms, which RLlib turns on
+        # when it seeds a CPU build of torch: 3.4 GB for MT10 at 1M transitions per task).
+        self.storage = {
+            c: torch.from_numpy(np.empty((num_tasks, capacity_per_task, *s), dtype=np.float32))
+            for c, s in shape.items()
+        }
         self.size = np.zeros(num_tasks, dtype=np.int64)
         self.next_index = np.zeros(num_tasks, dtype=np.int64)
         self.generator = torch.Generator().manual_seed(seed)
