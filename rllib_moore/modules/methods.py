@@ -5,7 +5,8 @@ model_config's NetworkConfig, and returns an nn.Module with `forward(x [B, *inpu
 -> [B, out_dim]`. The PPO and SAC RLModules build every network through `build_method`, so a new
 method is one module file with its builder plus its line in METHOD_BUILDERS; `model_config.method`
 accepts every name here. A network may also offer `numpy_forward(rows)` (modules/fast_paths.py) for
-the env runners; `transfer_from` and the analysis read MooreNetwork's `experts`.
+the env runners; the analysis reads MooreNetwork's `experts`, and `transfer_from` each method's shared
+part (modules/transfer.py's TRANSFERRED: a new method adds its line there to be transferable).
 """
 
 from __future__ import annotations
