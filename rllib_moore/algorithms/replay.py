@@ -89,18 +89,37 @@ class TaskBalancedReplay:
         return batch
 
     def get_state(self) -> dict:
-        """The filled part of every buffer (numpy), for checkpoints."""
+        """The filled part of every buffer, as tensors and plain containers only (a checkpoint
+        file of it loads with torch.load(..., weights_only=True))."""
+        filled = int(self.size.max())
         return {
-            "size": self.size.copy(), "next_index": self.next_index.copy(),
-            "generator": self.generator.get_state().numpy(),
-            "storage": {c: s[:, : int(self.size.max())].numpy().copy() for c, s in self.storage.items()},
+            "size": torch.from_numpy(self.size.copy()), "next_index": torch.from_numpy(self.next_index.copy()),
+            "generator": self.generator.get_state(),
+            "storage": {c: s[:, :filled].clone() for c, s in self.storage.items()},
         }
 
     def set_state(self, state: dict) -> None:
-        """Restores get_state()'s buffers (capacity and shapes must match)."""
-        filled = int(state["size"].max())
+        """Restores get_state()'s buffers; a state of other shapes raises (numpy arrays, as older
+        checkpoints hold them, are taken too)."""
+        size, next_index = np.asarray(state["size"], dtype=np.int64), np.asarray(state["next_index"], dtype=np.int64)
+        filled = int(size.max())
+        problem = None
+        if size.shape != self.size.shape or next_index.shape != self.next_index.shape:
+            problem = f"it holds {size.shape[0]} tasks, this replay {self.num_tasks}"
+        elif filled > self.capacity or (size < 0).any() or (next_index >= self.capacity).any():
+            problem = f"its buffers hold up to {filled} transitions, this replay's capacity is {self.capacity}"
+        elif set(state["storage"]) != set(self.storage):
+            problem = f"it has the columns {sorted(state['storage'])}, not {sorted(self.storage)}"
+        else:
+            for c, s in self.storage.items():
+                saved = torch.as_tensor(state["storage"][c])
+                if saved.shape != (*s.shape[:1], filled, *s.shape[2:]):
+                    problem = f"its column {c} has shape {tuple(saved.shape)}, not {(s.shape[0], filled, *s.shape[2:])}"
+        if problem:
+            raise ValueError(f"the replay state does not fit this replay ({problem}); restore it into a run "
+                             "of the same task set, replay_capacity_per_task and observation/action sizes")
         for c, s in self.storage.items():
-            s[:, :filled] = torch.from_numpy(state["storage"][c])
-        self.size[:] = state["size"]
-        self.next_index[:] = state["next_index"]
-        self.generator.set_state(torch.from_numpy(state["generator"]))
+            s[:, :filled] = torch.as_tensor(state["storage"][c])
+        self.size[:] = size
+        self.next_index[:] = next_index
+        self.generator.set_state(torch.as_tensor(state["generator"]))
