@@ -11,6 +11,7 @@ import argparse
 import json
 import logging
 import os
+import shlex
 import sys
 from pathlib import Path
 
@@ -83,7 +84,18 @@ def train(args: argparse.Namespace) -> int:
                 tune_config=tune.TuneConfig(num_samples=spec.get("num_samples", 1),
                                             max_concurrent_trials=args.max_concurrent_trials),
             )
-        results = tuner.fit()
+        # Ctrl-C: Tune stops every trial at once, keeps the checkpoints it had recorded (a checkpoint
+        # is recorded only once written in full) and saves its experiment state; a second Ctrl-C
+        # skips that save, which then is the one of at most TUNE_GLOBAL_CHECKPOINT_S before.
+        try:
+            results = tuner.fit()
+            interrupted = bool(unfinished_trials(exp_path))
+        except KeyboardInterrupt:
+            interrupted = True
+        if interrupted:
+            print(f"rllib: interrupted; resume with: {resume_command(args, storage)}", flush=True)
+            ray.shutdown()
+            return 130
         print(f"{name}: results in {exp_path}")
         for result in results:
             if result.error:
@@ -91,6 +103,28 @@ def train(args: argparse.Namespace) -> int:
                 print(f"{name}: trial failed: {str(result.error).strip().splitlines()[-1]}", file=sys.stderr)
     ray.shutdown()
     return 1 if failed else 0
+
+
+def resume_command(args: argparse.Namespace, storage: Path) -> str:
+    """The `rllib train file` command line of args with --resume, runnable from any directory."""
+    options = [
+        ("--stop", args.stop), ("--config", args.config), ("--num-seeds", args.num_seeds),
+        ("--ray-address", args.ray_address), ("--ray-num-cpus", args.ray_num_cpus), ("--ray-num-gpus", args.ray_num_gpus),
+        ("--checkpoint-freq", args.checkpoint_freq or None), ("--keep-checkpoints-num", args.keep_checkpoints_num),
+        ("--max-concurrent-trials", args.max_concurrent_trials), ("--storage-path", str(storage)),
+    ]
+    words = ["rllib", "train", "file", str(Path(args.file).expanduser().resolve())]
+    words += [word for option, value in options if value is not None for word in (option, str(value))]
+    words += [flag for flag, on in (("--local-mode", args.local_mode), ("--checkpoint-at-end", args.checkpoint_at_end)) if on]
+    return shlex.join(words + ["-v"] * args.verbose + ["--resume"])
+
+
+def unfinished_trials(exp_path: str) -> list[str]:
+    """The trials of an experiment's saved state that neither finished nor failed (after Ctrl-C)."""
+    from ray.tune import ExperimentAnalysis
+
+    trials = ExperimentAnalysis(exp_path).trials
+    return [t.trial_id for t in trials if t.status not in ("TERMINATED", "ERROR")]
 
 
 def checkpoint_config(spec: dict, args: argparse.Namespace):
@@ -274,8 +308,12 @@ def format_parameter_counts() -> str:
 def report(args: argparse.Namespace) -> int:
     """Writes a sweep's figures and summary.md (rllib_moore.analysis); prints the summary."""
     from rllib_moore.analysis.report import make_report
+    from rllib_moore.analysis.statistics import Bootstrap
 
-    result = make_report(args.results_dir, out=args.out, metric=args.metric, marks=args.marks, checkpoint=args.checkpoint)
+    given = {"reps": args.bootstrap_reps, "seed": args.bootstrap_seed}
+    bootstrap = Bootstrap(**{name: value for name, value in given.items() if value is not None})  # the rest: its defaults
+    result = make_report(args.results_dir, out=args.out, metric=args.metric, marks=args.marks, checkpoint=args.checkpoint,
+                         bootstrap=bootstrap)
     print(result.summary)
     print("wrote " + ", ".join(str(path) for path in result.files))
     return 0
@@ -329,6 +367,9 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--metric", help="result key (default evaluation/env_runners/success_rate_mean if present, else .../episode_return_mean)")
     rp.add_argument("--marks", help="env steps of the table's columns, e.g. 100000,300000,600000 (default: 5 up to the shortest run's end)")
     rp.add_argument("--checkpoint", help="a trial checkpoint: also the task-weight PCA and the experts' mean |cosine|")
+    rp.add_argument("--bootstrap-reps", type=int,
+                    help="replications of rliable's stratified bootstrap behind every CI (default: BOOTSTRAP_REPS of rllib_moore/analysis/statistics.py)")
+    rp.add_argument("--bootstrap-seed", type=int, help="seed of the bootstrap's RandomState (default 0)")
     rp.set_defaults(func=report)
     return parser
 

@@ -1,4 +1,5 @@
-"""`rllib report`: figures, the env-step table and the checkpoint figures of a real 2 x 2 sweep."""
+"""`rllib report`: figures, rliable's tables and the checkpoint figures of a real 2 x 2 sweep, and the
+labels that keep a transfer sweep's transfer and from-scratch trials apart."""
 
 from __future__ import annotations
 
@@ -10,9 +11,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy import stats
 from test_cli import RLLIB, rllib
 
-from rllib_moore.analysis.report import common_grid, mean_ci
+from rllib_moore.analysis.report import common_grid
+from rllib_moore.analysis.statistics import Bootstrap
 
 SWEEP = """\
 sweep:
@@ -32,6 +35,8 @@ sweep:
 METRIC = "evaluation/env_runners/episode_return_mean"
 MARKS = (192, 384)  # the env steps after iterations 1 and 2 (64 vector steps x 3 tasks each)
 RLLIB_MOORE = str(Path(RLLIB).with_name("rllib-moore"))
+REPS = ("--bootstrap-reps", "100")  # few replications: the tests check the numbers' making, not their precision
+ROOT = Path(__file__).resolve().parents[1]
 COSINE = re.compile(r"Mean \|cosine\| between the 2 expert representations .*: (\S+) \(MOORE")
 
 
@@ -54,7 +59,7 @@ def checkpoint_of(sweep: Path, method: str) -> Path:
 def report(*args: str, cwd: Path, script: str = RLLIB) -> subprocess.CompletedProcess:
     """`rllib report ...` (or `rllib-moore report ...`): the output, checked to succeed."""
     env = {**os.environ, "RAY_ENABLE_UV_RUN_RUNTIME_ENV": "0"}
-    out = subprocess.run([script, "report", *args], check=False, cwd=cwd, capture_output=True, text=True, timeout=600, env=env)
+    out = subprocess.run([script, "report", *args, *REPS], check=False, cwd=cwd, capture_output=True, text=True, timeout=600, env=env)
     assert out.returncode == 0, out.stderr[-3000:]
     return out
 
@@ -80,52 +85,73 @@ def table_rows(summary: str, header: str = "| method | seeds |") -> dict[str, li
     return {cells[0].strip(): [c.strip() for c in cells[1:]] for cells in rows}
 
 
-def expected_cell(sweep: Path, method: str, mark: int | None, task: str | None = None) -> tuple[float, float]:
-    """(mean, sample std) over seeds of the last evaluation at or before `mark` (None: the mean of
-    all of a seed's evaluations, which are fewer than 10), from result.json; of one task if given."""
-    values = []
-    for params in sweep.glob("*/params.json"):
-        trial = params.parent
+TASKS = ("LavaGapS7", "RedBlueDoors-6x6", "MemoryS11")
+
+
+def expected_scores(sweep: Path, method: str, mark: int | None) -> np.ndarray:
+    """[seeds, tasks] from result.json: each seed's last evaluation at or before `mark` of every
+    task (None: the mean of all of a seed's evaluations, which are fewer than 10)."""
+    scores = []
+    for params in sorted(sweep.glob("*/params.json")):
         if json.loads(params.read_text())["model_config"]["method"] == method:
-            rows = [json.loads(line) for line in (trial / "result.json").read_text().splitlines()]
-            evals = [r["evaluation"]["env_runners"] for r in rows
+            rows = [json.loads(line) for line in (params.parent / "result.json").read_text().splitlines()]
+            evals = [r["evaluation"]["env_runners"]["per_task"] for r in rows
                      if mark is None or r["num_env_steps_sampled_lifetime"] <= mark]
-            evals = [e["per_task"][task] if task else e for e in evals]
-            returns = [e["episode_return_mean"] for e in evals]
-            values.append(np.mean(returns) if mark is None else returns[-1])
-    assert len(values) == 2
-    return float(np.mean(values)), float(np.std(values, ddof=1))
+            per_task = np.array([[e[task]["episode_return_mean"] for task in TASKS] for e in evals])
+            scores.append(per_task.mean(0) if mark is None else per_task[-1])
+    assert len(scores) == 2
+    return np.array(scores)
+
+
+def interval(cell: str) -> tuple[float, float, float]:
+    """'0.712 [0.650, 0.780]' -> (0.712, 0.650, 0.780)."""
+    point, low, high = re.fullmatch(r"(\S+) \[(\S+), (\S+)\]", cell).groups()
+    return float(point), float(low), float(high)
 
 
 def test_report_writes_curves_and_summary(sweep):
     out = report(str(sweep), cwd=sweep.parent)
     files = sorted(p.name for p in (sweep / "report").iterdir())
-    assert files == ["learning_curves.png", "per_task_curves.png", "summary.md"]
-    assert all((sweep / "report" / f).read_bytes()[:4] == b"\x89PNG" for f in files[:2])
+    assert files == ["aggregates.json", "learning_curves.png", "per_task_curves.png", "performance_profiles.png", "summary.md"]
+    assert all((sweep / "report" / f).read_bytes()[:4] == b"\x89PNG" for f in files if f.endswith(".png"))
     summary = (sweep / "report" / "summary.md").read_text()
     assert f"`{METRIC}`" in summary and summary in out.stdout
-    rows = table_rows(summary)
-    assert set(rows) == {"moore/multi", "moe/multi"}
-    assert all(cells[0] == "2" and len(cells) == 1 + 5 + 1 for cells in rows.values())  # 2 seeds, 5 default marks
+    for header in ("| method | seeds |", "| P(X > Y) |"):
+        rows = table_rows(summary, header)
+        assert len(rows) == (2 if header.startswith("| method") else 1)
+        assert all(cells[0] in ("2", "2, 2") and len(cells) == 1 + 5 + 1 for cells in rows.values())  # 2 seeds, 5 default marks
     # evenly spaced up to 384 steps, and the mean of the last evaluations
-    assert "| method | seeds | 77 | 154 | 230 | 307 | 384 | last 10 evaluations |" in summary
+    assert "| method | seeds | 77 | 154 | 230 | 307 | 384 | last 10 |" in summary
+    aggregates = json.loads((sweep / "report" / "aggregates.json").read_text())
+    assert aggregates["bootstrap_reps"] == 100 and aggregates["rliable"] == "1.2.0"
 
 
-def test_table_matches_result_json(sweep, moore_report):
-    rows = table_rows((moore_report / "summary.md").read_text())
-    assert set(rows) == {"moore/multi", "moe/multi"}
-    for label, cells in rows.items():
-        assert cells[0] == "2"
-        for mark, cell in zip([*MARKS, None], cells[1:], strict=True):
-            mean, std = (float(v) for v in cell.split("±"))
-            assert (mean, std) == pytest.approx(expected_cell(sweep, label.split("/")[0], mark), abs=6e-4)
-    # Per task at the last mark.
-    per_task = table_rows((moore_report / "summary.md").read_text(), header="| method | LavaGapS7 |")
-    assert set(per_task) == {"moore/multi", "moe/multi"}
-    for label, cells in per_task.items():
-        for task, cell in zip(("LavaGapS7", "RedBlueDoors-6x6", "MemoryS11"), cells, strict=True):
-            mean, std = (float(v) for v in cell.split("±"))
-            assert (mean, std) == pytest.approx(expected_cell(sweep, label.split("/")[0], MARKS[-1], task), abs=6e-4)
+def test_tables_are_rliables_aggregates_of_result_json(sweep, moore_report):
+    from rliable import metrics
+
+    summary = (moore_report / "summary.md").read_text()
+    iqm, mean = table_rows(summary), table_rows(summary.split("Mean over tasks of the mean over seeds")[1])
+    improvement = table_rows(summary, "| P(X > Y) |")
+    assert set(iqm) == set(mean) == {"moore/multi", "moe/multi"} and list(improvement) == ["moore/multi > moe/multi"]
+    for column, mark in enumerate([*MARKS, None], start=1):
+        scores = {m: expected_scores(sweep, m, mark) for m in ("moore", "moe")}
+        for method, s in scores.items():
+            # within what resampling seeds within each task can reach
+            for table, expected, reach in ((iqm, metrics.aggregate_iqm(s), (s.min(), s.max())),
+                                           (mean, s.mean(), (s.min(0).mean(), s.max(0).mean()))):
+                point, low, high = interval(table[f"{method}/multi"][column])
+                assert point == pytest.approx(expected, abs=6e-4)
+                assert reach[0] - 6e-4 <= low <= point + 6e-4 and point - 6e-4 <= high <= reach[1] + 6e-4
+        # P(X > Y) per task from the Mann-Whitney U statistic, averaged over tasks
+        u = [stats.mannwhitneyu(scores["moore"][:, j], scores["moe"][:, j], alternative="greater").statistic / 4
+             if not np.array_equal(scores["moore"][:, j], scores["moe"][:, j]) else 0.5 for j in range(3)]
+        point, low, high = interval(improvement["moore/multi > moe/multi"][column])
+        assert point == pytest.approx(np.mean(u), abs=6e-4) and 0 <= low <= point + 6e-4 <= high + 12e-4 <= 1 + 12e-4
+    # Per task at the last mark: each task's mean over the 2 seeds.
+    per_task = table_rows(summary, header="| method | seeds | LavaGapS7 |")
+    for method in ("moore", "moe"):
+        for task, cell in zip(TASKS, per_task[f"{method}/multi"][1:], strict=True):
+            assert interval(cell)[0] == pytest.approx(expected_scores(sweep, method, MARKS[-1])[:, TASKS.index(task)].mean(), abs=6e-4)
 
 
 def distances(points: np.ndarray) -> np.ndarray:
@@ -160,6 +186,7 @@ def test_checkpoint_pca_and_expert_cosine(sweep, moore_report):
         (["SWEEP", "--metric", "evaluation/env_runners/success_rate_mean"],
          ["no trial has the metric 'evaluation/env_runners/success_rate_mean'; pass --metric with one of:", METRIC]),
         (["SWEEP", "--marks", "100k"], ["--marks '100k' is not a comma-separated list"]),
+        (["SWEEP", "--bootstrap-reps", "0"], ["--bootstrap-reps 0 is not a number of replications"]),
         (["SWEEP", "--checkpoint", "no/such/checkpoint"], ["no/such/checkpoint' does not exist"]),
     ],
 )
@@ -174,15 +201,71 @@ def test_bad_input(sweep, tmp_path, args, fragments):
     assert not (tmp_path / "out").exists()
 
 
-def test_confidence_interval_and_common_grid():
-    mean, half = mean_ci(np.array([[0.0, 1.0], [2.0, 3.0], [4.0, 5.0]]))
-    assert mean == pytest.approx([2.0, 3.0])
-    assert half == pytest.approx([4.302653 * 2.0 / np.sqrt(3)] * 2)  # t_{0.975,2} * std / sqrt(3)
-    assert mean_ci(np.array([[1.0, 2.0]]))[1] == pytest.approx([0.0, 0.0])  # one seed: the line alone
+def test_bootstrap_interval_stays_within_the_scores_where_t_runs_outside():
+    returns = np.array([[0.0], [0.0], [1.0]])  # 3 seeds of a return in [0, 1]
+    t_half = stats.t.ppf(0.975, 2) * returns.std(ddof=1) / np.sqrt(3)
+    assert returns.mean() - t_half < 0 and returns.mean() + t_half > 1  # the t band: about [-1.1, 1.8]
+    mean = Bootstrap(reps=500).aggregates(returns)["mean"]
+    assert (mean.point, mean.num_seeds) == (pytest.approx(1 / 3), 3) and 0 <= mean.low < mean.point < mean.high <= 1
+    assert Bootstrap(reps=500).aggregates(returns) == Bootstrap(reps=500).aggregates(returns)  # seeded: reproducible
+    constant = Bootstrap(reps=50).aggregates(np.full((4, 2), 0.5))["IQM"]
+    assert (constant.low, constant.point, constant.high) == pytest.approx((0.5, 0.5, 0.5))
+
+
+def test_common_grid():
     x, ys = common_grid([(np.array([0.0, 10.0, 20.0]), np.array([0.0, 1.0, 2.0])),
                          (np.array([5.0, 15.0]), np.array([5.0, 15.0]))])
     assert x == pytest.approx([5.0, 10.0, 15.0])  # the union within the range both seeds cover
     assert ys == pytest.approx(np.array([[0.5, 1.0, 1.5], [5.0, 10.0, 15.0]]))
+    x, ys = common_grid([(np.array([0.0, 10.0]), np.array([[0.0, 1.0], [2.0, 4.0]])),  # [tasks, len]
+                         (np.array([0.0, 5.0, 10.0]), np.array([[1.0, 1.0, 1.0], [0.0, 0.0, 0.0]]))])
+    assert ys.shape == (2, 2, 3) and ys[0] == pytest.approx(np.array([[0.0, 0.5, 1.0], [2.0, 3.0, 4.0]]))
+
+
+def test_labels_tell_apart_every_setting_that_differs():
+    from rllib_moore.analysis.results import Trial, method_labels
+
+    def trial(name: str, **config) -> Trial:
+        return Trial(Path(name), {"env": "minigrid/MT7", "seed": 0, **config}, [])
+
+    checkpoint = "/r/mt5-base/MTPPO_x_00000_0_method=moore,seed=0/checkpoint_000000"
+    trials = [trial("scratch", model_config={"method": "moore", "num_experts": 3}),
+              trial("scratch1", seed=1, model_config={"method": "moore", "num_experts": 3}),
+              trial("transfer", model_config={"method": "moore", "num_experts": 3, "transfer_from": checkpoint}),
+              trial("k4", model_config={"method": "moore", "num_experts": 4}),
+              trial("cos", cosine_loss_coeff=0.5, model_config={"method": "moe", "num_experts": 3}),
+              trial("pcgrad_bf16", pcgrad=True, learner_precision="bf16", model_config={"method": "mtppo", "num_experts": 3})]
+    labels = method_labels(trials)
+    assert labels == {Path("scratch"): "moore/multi+num_experts=3", Path("scratch1"): "moore/multi+num_experts=3",
+                      Path("transfer"): "moore/multi+transfer(mt5-base)+num_experts=3", Path("k4"): "moore/multi+num_experts=4",
+                      Path("cos"): "moe/multi+cos(0.5)+num_experts=3", Path("pcgrad_bf16"): "single_expert/multi+pcgrad+bf16+num_experts=3"}
+    # a setting that only some trials name shows as unset in the others; equal settings stay out of the label
+    labels = method_labels([trial("a", lr=1e-4, model_config={"method": "moe", "num_experts": 2}), trial("b", model_config={"method": "moe"})])
+    assert labels == {Path("a"): "moe/multi+lr=0.0001", Path("b"): "moe/multi+lr=unset"}
+
+
+@pytest.fixture(scope="module")
+def transfer_sweep(tmp_path_factory) -> Path:
+    """The MiniGrid MT3 -> MT5 transfer sweep file cut to one seed, MOORE alone, two tiny iterations."""
+    work = tmp_path_factory.mktemp("transfer")
+    tiny = {"steps_per_task": 32, "minibatch_size_per_task": 16, "num_epochs": 1, "eval_episodes_per_task": 1,
+            "evaluation_num_env_runners": 0, "evaluation_parallel_to_training": False, "learner_num_threads": 1,
+            "model_config": {"method": "moore"}}
+    out = rllib("train", "file", str(ROOT / "tuned_examples/sweeps/minigrid_transfer_mt3_mt5.yaml"), "--num-seeds", "1",
+                "--stop", '{"training_iteration": 2}', "--config", json.dumps(tiny), "--local-mode",
+                "--max-concurrent-trials", "1", "--storage-path", str(work / "results"), "--ray-num-cpus", "2", cwd=work)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return work / "results"
+
+
+def test_transfer_sweep_report_keeps_transfer_and_scratch_apart(transfer_sweep):
+    report(str(transfer_sweep), "--out", str(transfer_sweep / "report"), cwd=transfer_sweep)
+    summary = (transfer_sweep / "report" / "summary.md").read_text()
+    novel = summary.split("## minigrid/MT5-novel")[1]
+    assert {m: cells[0] for m, cells in table_rows(novel).items()} == {"moore/multi": "1", "moore/multi+transfer(mt3-base)": "1"}
+    assert list(table_rows(novel, "| P(X > Y) |")) == ["moore/multi > moore/multi+transfer(mt3-base)"]
+    assert "- minigrid/MT5-novel moore/multi+transfer(mt3-base): 1 seed(s): " in summary
+    assert list(table_rows(summary.split("## minigrid/MT3")[1])) == ["moore/multi"]
 
 
 def test_single_task_runs_are_grouped_by_their_task():
@@ -201,7 +284,7 @@ def test_single_task_runs_are_grouped_by_their_task():
 
 
 def test_a_run_that_has_not_reached_a_mark_is_left_out_of_its_cell():
-    from rllib_moore.analysis.report import TaskSetResults, marks_table
+    from rllib_moore.analysis.report import TaskSetResults, aggregate_table, task_set_statistics
     from rllib_moore.analysis.results import RETURN_KEY, X_KEY, Trial
 
     def trial(seed: int, values: list[float]) -> Trial:
@@ -211,7 +294,7 @@ def test_a_run_that_has_not_reached_a_mark_is_left_out_of_its_cell():
     done, running = trial(0, [0.1, 0.2, 0.3, 0.4]), trial(1, [0.3, 0.4])  # to 400 and 200 env steps
     part = TaskSetResults(env="minigrid/MT3", metric=RETURN_KEY, methods={"moore/multi": [done, running]},
                           marks=[200, 400], per_task={})
-    row = marks_table(part)[2]
+    row = aggregate_table(part, task_set_statistics(part, Bootstrap(reps=50)), "mean")[2]
     cells = [c.strip() for c in row.strip("|").split("|")]
-    assert cells[:3] == ["moore/multi", "2", "0.300 ± 0.141"]  # at 200 both runs count
-    assert cells[3:] == ["0.400 (n=1)", "0.250 (n=1)"]  # at 400 and over the last 10 only the finished one
+    assert cells[:2] == ["moore/multi", "2"] and interval(cells[2])[0] == pytest.approx(0.3)  # at 200 both runs count
+    assert cells[3] == "0.400 [0.400, 0.400] (n=1)" and cells[4] == "0.250 [0.250, 0.250] (n=1)"  # at 400 and over the last 10 only the finished one

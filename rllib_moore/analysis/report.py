@@ -1,15 +1,18 @@
-"""A sweep's report: learning curves with 95% confidence intervals, per-task curves, a table of the
-metric at env-step marks and, from a checkpoint, the task-weight PCA and the experts' mean |cosine|."""
+"""A sweep's report: learning curves (the mean over seeds with its stratified bootstrap 95% CI),
+per-task curves, tables at env-step marks of rliable's IQM and mean and of the probability of
+improvement of MOORE over every other method, performance profiles and, from a checkpoint, the
+task-weight PCA and the experts' mean |cosine| (statistics.py holds the statistics)."""
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
-from scipy import stats
+from rliable import plot_utils
 
 from rllib_moore.analysis.results import (
     EVAL_X_KEY,
@@ -21,21 +24,41 @@ from rllib_moore.analysis.results import (
     method_label,
     per_task_keys,
 )
+from rllib_moore.analysis.statistics import CONFIDENCE, RLIABLE_VERSION, Bootstrap, Interval
 from rllib_moore.errors import UsageError
 
 NUM_DEFAULT_MARKS = 5
 OBSERVATION_STEPS_PER_TASK = 32
-LAST_EVALUATIONS = 10  # the table's last column: the mean of each seed's last 10 evaluations
+LAST_EVALUATIONS = 10  # the tables' last column: the mean of each seed's last 10 evaluations
+REFERENCE_METHOD = "moore"  # the probability of improvement of this method's labels over every other
 
 
 @dataclass
 class Curve:
-    """The mean over seeds on a common env-step grid and the 95% CI half-width (0 for one seed)."""
+    """The mean over seeds on a common env-step grid and its bootstrap CI (the line alone for one seed)."""
 
     x: np.ndarray
     mean: np.ndarray
-    half_width: np.ndarray
+    low: np.ndarray
+    high: np.ndarray
     num_seeds: int
+
+
+@dataclass(frozen=True)
+class Column:
+    """A table column: each seed's last evaluation at or before env step `mark`, or (`last`) the
+    mean of its last LAST_EVALUATIONS evaluations, of a run that reached `mark`."""
+
+    mark: int
+    last: bool = False
+
+    @property
+    def title(self) -> str:
+        return f"last {LAST_EVALUATIONS}" if self.last else steps_label(self.mark)
+
+    def value(self, trial: Trial, key: str) -> float:
+        """The trial's value of `key` in this column (NaN if the run has not reached the mark)."""
+        return last_evaluations_mean(trial, key, self.mark) if self.last else value_at(trial, key, self.mark)
 
 
 @dataclass
@@ -47,6 +70,19 @@ class TaskSetResults:
     methods: dict[str, list[Trial]]  # method -> its seeds
     marks: list[int]
     per_task: dict[str, str]  # task -> the metric's per-task key
+
+    @property
+    def score_keys(self) -> list[str]:
+        """The columns of the [seeds, tasks] score matrices: the per-task keys where every trial
+        has them all, else the metric alone (one 'task')."""
+        keys = list(self.per_task.values())
+        trials = [t for seeds in self.methods.values() for t in seeds]
+        return keys if keys and all(set(keys) <= t.keys for t in trials) else [self.metric]
+
+    @property
+    def columns(self) -> list[Column]:
+        """The tables' columns: every mark, then the last evaluations' mean."""
+        return [*(Column(mark) for mark in self.marks), Column(self.marks[-1], last=True)]
 
 
 @dataclass
@@ -73,37 +109,48 @@ class Report:
 
 
 # ---------------------------------------------------------------------------------------
-# Curves and the table.
+# Score matrices and curves.
 
 
 def common_grid(series: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
-    """(x, ys [seeds, len(x)]): the seeds' own x if they agree, else interpolated on the union of
-    their x values within the range all seeds cover."""
+    """(x, ys [seeds, ..., len(x)]): the seeds' own x if they agree, else interpolated on the union
+    of their x values within the range all seeds cover."""
     first = series[0][0]
     if all(np.array_equal(x, first) for x, _ in series):
         return first, np.stack([y for _, y in series])
     low, high = max(x[0] for x, _ in series), min(x[-1] for x, _ in series)
     grid = np.unique(np.concatenate([x for x, _ in series]))
     grid = grid[(grid >= low) & (grid <= high)]
-    return grid, np.stack([np.interp(grid, x, y) for x, y in series])
+    return grid, np.stack([np.apply_along_axis(lambda row: np.interp(grid, x, row), -1, y) for x, y in series])
 
 
-def mean_ci(ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Mean over seeds (axis 0) and the half-width t_{0.975,n-1} * std / sqrt(n) of its 95% CI."""
-    n = len(ys)
-    if n < 2:
-        return ys.mean(0), np.zeros(ys.shape[1:])
-    return ys.mean(0), stats.t.ppf(0.975, n - 1) * ys.std(0, ddof=1) / np.sqrt(n)
+def task_series(trial: Trial, keys: list[str]) -> tuple[np.ndarray, np.ndarray] | None:
+    """(env steps, values [tasks, len]) of the keys at the env steps of the first; None if it lacks one."""
+    x, _ = trial.series(keys[0])
+    rows = []
+    for key in keys:
+        xk, yk = trial.series(key)
+        if not len(xk):
+            return None
+        rows.append(yk if np.array_equal(xk, x) else np.interp(x, xk, yk))
+    return (x, np.stack(rows)) if len(x) else None
 
 
-def seed_curve(trials: list[Trial], key: str) -> Curve | None:
-    """The curve of `key` over the trials (seeds) that report it; None if none does."""
-    series = [s for s in (trial.series(key) for trial in trials) if len(s[0])]
+def seed_curve(trials: list[Trial], keys: list[str], bootstrap: Bootstrap) -> Curve | None:
+    """The mean over seeds and tasks (keys) of the trials that report them all, with its stratified
+    bootstrap CI at every env step; None if no trial does."""
+    series = [s for s in (task_series(trial, keys) for trial in trials) if s is not None]
     if not series:
         return None
-    x, ys = common_grid(series)
-    mean, half_width = mean_ci(ys)
-    return Curve(x, mean, half_width, len(series))
+    x, scores = common_grid(series)  # scores [seeds, tasks, len(x)]
+    mean, low, high = bootstrap.mean_curve(scores)
+    return Curve(x, mean, low, high, len(series))
+
+
+def score_matrix(trials: list[Trial], keys: list[str], column: Column) -> np.ndarray:
+    """[seeds, tasks]: every trial's value of every key in the column, of the trials that have them all."""
+    scores = np.array([[column.value(trial, key) for key in keys] for trial in trials]).reshape(len(trials), len(keys))
+    return scores[~np.isnan(scores).any(axis=1)]
 
 
 def value_at(trial: Trial, key: str, mark: float) -> float:
@@ -112,6 +159,12 @@ def value_at(trial: Trial, key: str, mark: float) -> float:
     x, y = trial.series(key)
     i = np.searchsorted(x, mark, side="right") - 1
     return float(y[i]) if i >= 0 and x[-1] >= mark else float("nan")
+
+
+def last_evaluations_mean(trial: Trial, key: str, until: float, n: int = LAST_EVALUATIONS) -> float:
+    """The mean of the last n values of `key` (NaN if none, or if the run has not reached env step `until`)."""
+    x, y = trial.series(key)
+    return float(y[-n:].mean()) if len(x) and x[-1] >= until else float("nan")
 
 
 def default_marks(trials: list[Trial], metric: str) -> list[int]:
@@ -138,45 +191,130 @@ def steps_label(steps: int) -> str:
     return f"{steps / 1e3:g}k" if steps >= 1000 else str(steps)
 
 
-def table_cell(values: list[float], num_seeds: int) -> str:
-    """'mean ± std' over the seeds with a value (sample std; the mean alone for one seed)."""
-    values = [v for v in values if not np.isnan(v)]
-    if not values:
+# ---------------------------------------------------------------------------------------
+# The statistics of a task set and its tables.
+
+
+@dataclass
+class TaskSetStatistics:
+    """rliable's numbers of one task set: per column, each method's aggregates, each pair's
+    probability of improvement, and each task's mean at the last mark."""
+
+    aggregates: dict[str, dict[str, dict[str, Interval]]]  # column title -> method -> IQM / mean
+    improvement: dict[str, dict[tuple[str, str], Interval]]  # column title -> (X, Y) -> P(X > Y)
+    per_task: dict[str, dict[str, Interval]]  # method -> task -> mean at the last mark
+    profile_scores: dict[str, np.ndarray]  # method -> [seeds, tasks] of the last column
+
+
+def compared_pairs(methods: list[str]) -> list[tuple[str, str]]:
+    """(X, Y) for every MOORE method X (its label starts with 'moore/') and every other method Y,
+    a pair of two MOORE methods once."""
+    reference = [m for m in methods if m.startswith(f"{REFERENCE_METHOD}/")]
+    pairs = []
+    for x in reference:
+        pairs += [(x, y) for y in methods if y != x and (y, x) not in pairs]
+    return pairs
+
+
+def task_set_statistics(part: TaskSetResults, bootstrap: Bootstrap) -> TaskSetStatistics:
+    """Every number of the task set's tables, from its [seeds, tasks] score matrices."""
+    aggregates, improvement, profile_scores = {}, {}, {}
+    for column in part.columns:
+        scores = {m: score_matrix(trials, part.score_keys, column) for m, trials in part.methods.items()}
+        scores = {m: s for m, s in scores.items() if len(s)}
+        aggregates[column.title] = {m: bootstrap.aggregates(s) for m, s in scores.items()}
+        improvement[column.title] = {(x, y): bootstrap.probability_of_improvement(scores[x], scores[y])
+                                     for x, y in compared_pairs(list(scores))}
+        profile_scores = scores  # the last column's
+    last_mark = Column(part.marks[-1])
+    per_task = {}
+    for method, trials in part.methods.items():
+        cells = {task: score_matrix(trials, [key], last_mark) for task, key in part.per_task.items()}
+        per_task[method] = {task: bootstrap.aggregates(s)["mean"] for task, s in cells.items() if len(s)}
+    return TaskSetStatistics(aggregates, improvement, per_task, profile_scores)
+
+
+def interval_cell(interval: Interval | None, num_seeds: int | None = None) -> str:
+    """'0.712 [0.650, 0.780]', with '(n=3)' where it rests on fewer seeds than num_seeds; '—' for none."""
+    if interval is None:
         return "—"
-    cell = f"{np.mean(values):.3f}" + (f" ± {np.std(values, ddof=1):.3f}" if len(values) > 1 else "")
-    return cell + (f" (n={len(values)})" if len(values) < num_seeds else "")
+    cell = f"{interval.point:.3f} [{interval.low:.3f}, {interval.high:.3f}]"
+    return cell + (f" (n={interval.num_seeds})" if num_seeds is not None and interval.num_seeds < num_seeds else "")
 
 
-def last_evaluations_mean(trial: Trial, key: str, until: float, n: int = LAST_EVALUATIONS) -> float:
-    """The mean of the last n values of `key` (NaN if none, or if the run has not reached env step `until`)."""
-    x, y = trial.series(key)
-    return float(y[-n:].mean()) if len(x) and x[-1] >= until else float("nan")
-
-
-def marks_table(results: TaskSetResults) -> list[str]:
-    """The Markdown table of one task set: a row per method, a column per mark, and the mean
-    of each seed's last evaluations."""
-    lines = ["| method | seeds | " + " | ".join(steps_label(m) for m in results.marks)
-             + f" | last {LAST_EVALUATIONS} evaluations |",
-             "|---|---|" + "---|" * (len(results.marks) + 1)]
-    for method, trials in results.methods.items():
-        cells = [table_cell([value_at(t, results.metric, m) for t in trials], len(trials)) for m in results.marks]
-        cells.append(table_cell([last_evaluations_mean(t, results.metric, results.marks[-1]) for t in trials], len(trials)))
+def aggregate_table(part: TaskSetResults, stats: TaskSetStatistics, aggregate: str) -> list[str]:
+    """A row per method: its seeds and the aggregate ('IQM' or 'mean') with its CI in every column."""
+    titles = [column.title for column in part.columns]
+    lines = ["| method | seeds | " + " | ".join(titles) + " |", "|---|---|" + "---|" * len(titles)]
+    for method, trials in part.methods.items():
+        cells = [interval_cell(stats.aggregates[t].get(method, {}).get(aggregate), len(trials)) for t in titles]
         lines.append(f"| {method} | {len(trials)} | " + " | ".join(cells) + " |")
     return lines
 
 
-def per_task_table(results: TaskSetResults) -> list[str]:
-    """Per task at the last mark: a row per method, a column per task (empty without per-task keys)."""
-    if not results.per_task:
+def improvement_table(part: TaskSetResults, stats: TaskSetStatistics) -> list[str]:
+    """A row per compared pair: P(X > Y) with its CI in every column, and the seeds of X and Y."""
+    titles = [column.title for column in part.columns]
+    pairs = list(dict.fromkeys(pair for title in titles for pair in stats.improvement[title]))
+    if not pairs:
         return []
-    mark = results.marks[-1]
-    lines = [f"Per task at {steps_label(mark)} env steps:", "",
-             "| method | " + " | ".join(results.per_task) + " |", "|---|" + "---|" * len(results.per_task)]
-    for method, trials in results.methods.items():
-        cells = [table_cell([value_at(t, key, mark) for t in trials], len(trials)) for key in results.per_task.values()]
-        lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    lines = ["| P(X > Y) | seeds X, Y | " + " | ".join(titles) + " |", "|---|---|" + "---|" * len(titles)]
+    for x, y in pairs:
+        seeds = (len(part.methods[x]), len(part.methods[y]))
+        cells = []
+        for title in titles:
+            interval = stats.improvement[title].get((x, y))
+            cells.append("—" if interval is None else interval_cell(interval) + (
+                f" (n={interval.num_seeds[0]}, {interval.num_seeds[1]})" if interval.num_seeds != seeds else ""))
+        lines.append(f"| {x} > {y} | {seeds[0]}, {seeds[1]} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def per_task_table(part: TaskSetResults, stats: TaskSetStatistics) -> list[str]:
+    """Per task at the last mark: a row per method, a column per task (empty without per-task keys)."""
+    if not part.per_task:
+        return []
+    lines = [f"Per task at {steps_label(part.marks[-1])} env steps, mean over seeds [95% CI]:", "",
+             "| method | seeds | " + " | ".join(part.per_task) + " |", "|---|---|" + "---|" * len(part.per_task)]
+    for method, trials in part.methods.items():
+        cells = [interval_cell(stats.per_task[method].get(task), len(trials)) for task in part.per_task]
+        lines.append(f"| {method} | {len(trials)} | " + " | ".join(cells) + " |")
     return lines + [""]
+
+
+def task_set_lines(part: TaskSetResults, stats: TaskSetStatistics) -> list[str]:
+    """The summary's section of one task set: its metric, its tables."""
+    tasks = (f"the {len(part.score_keys)} tasks' `{part.score_keys[0].rpartition('/')[2]}`" if len(part.score_keys) > 1
+             else "the metric itself (one column: no per-task results)")
+    lines = [f"## {part.env}", "", f"Metric: `{part.metric}`; score matrix [seeds, tasks]: {tasks}.", "",
+             "Interquartile mean (IQM) over seeds x tasks [95% CI]:", "", *aggregate_table(part, stats, "IQM"), "",
+             "Mean over tasks of the mean over seeds [95% CI]:", "", *aggregate_table(part, stats, "mean"), ""]
+    improvement = improvement_table(part, stats)
+    if improvement:
+        lines += ["Probability of improvement P(X > Y) [95% CI] (0.5: no difference; a CI above 0.5: X better):", "",
+                  *improvement, ""]
+    return lines + per_task_table(part, stats)
+
+
+def statistics_json(parts: list[TaskSetResults], stats: list[TaskSetStatistics], bootstrap: Bootstrap) -> dict:
+    """aggregates.json: every number of the tables, with the bootstrap's settings."""
+    def interval(i: Interval) -> dict:
+        return {"point": i.point, "ci": [i.low, i.high], "num_seeds": i.num_seeds}
+
+    return {
+        "rliable": RLIABLE_VERSION, "bootstrap_reps": bootstrap.reps, "bootstrap_seed": bootstrap.seed,
+        "confidence": CONFIDENCE,
+        "task_sets": {part.env: {
+            "metric": part.metric, "score_keys": part.score_keys, "marks": part.marks,
+            "seeds": {m: [t.path.name for t in trials] for m, trials in part.methods.items()},
+            "aggregates": {title: {m: {a: interval(i) for a, i in by.items()} for m, by in methods.items()}
+                           for title, methods in stat.aggregates.items()},
+            "probability_of_improvement": {title: {f"{x} > {y}": interval(i) for (x, y), i in pairs.items()}
+                                           for title, pairs in stat.improvement.items()},
+            "per_task_mean_at_last_mark": {m: {task: interval(i) for task, i in tasks.items()}
+                                           for m, tasks in stat.per_task.items()},
+        } for part, stat in zip(parts, stats)},
+    }
 
 
 # ---------------------------------------------------------------------------------------
@@ -196,25 +334,46 @@ def new_figure(num_plots: int, width: float = 5.0, height: float = 3.6) -> tuple
 
 
 def draw_curve(ax, curve: Curve, label: str, color: str) -> None:
-    """The mean line and, for two seeds or more, its 95% CI band."""
+    """The mean line and, for two seeds or more, its bootstrap CI band."""
     ax.plot(curve.x, curve.mean, label=f"{label} (n={curve.num_seeds})", color=color)
     if curve.num_seeds > 1:
-        ax.fill_between(curve.x, curve.mean - curve.half_width, curve.mean + curve.half_width,
-                        color=color, alpha=0.2, linewidth=0)
+        ax.fill_between(curve.x, curve.low, curve.high, color=color, alpha=0.2, linewidth=0)
 
 
-def plot_curves(panels: list[tuple[str, dict[str, list[Trial]], str]], path: Path) -> None:
-    """One subplot per (title, {method: trials}, key): a curve per method, one colour a method."""
-    methods = sorted({method for _, by_method, _ in panels for method in by_method})
-    colors = {method: f"C{i % 10}" for i, method in enumerate(methods)}
+def method_colors(methods) -> dict[str, str]:
+    """One colour a method, the same in every figure."""
+    return {method: f"C{i % 10}" for i, method in enumerate(sorted(set(methods)))}
+
+
+def plot_curves(panels: list[tuple[str, dict[str, list[Trial]], list[str]]], bootstrap: Bootstrap, path: Path) -> None:
+    """One subplot per (title, {method: trials}, keys): a curve per method of the mean over the keys."""
+    colors = method_colors(method for _, by_method, _ in panels for method in by_method)
     fig, axes = new_figure(len(panels))
-    for ax, (title, by_method, key) in zip(axes, panels):
+    for ax, (title, by_method, keys) in zip(axes, panels):
         for method, trials in by_method.items():
-            curve = seed_curve(trials, key)
+            curve = seed_curve(trials, keys, bootstrap)
             if curve is not None:
                 draw_curve(ax, curve, method, colors[method])
-        ax.set(title=title, xlabel="env steps", ylabel=key.rpartition("/")[2])
+        ylabel = keys[0].rpartition("/")[2] + (f", mean over {len(keys)} tasks" if len(keys) > 1 else "")
+        ax.set(title=title, xlabel="env steps", ylabel=ylabel)
         ax.grid(alpha=0.3)
+        ax.legend(fontsize="small")
+    fig.savefig(path, dpi=100)
+
+
+def plot_profiles(parts: list[TaskSetResults], stats: list[TaskSetStatistics], bootstrap: Bootstrap, path: Path) -> None:
+    """Per task set, the performance profiles of the last column's seed-task scores (rliable's plot)."""
+    colors = method_colors(method for part in parts for method in part.methods)
+    fig, axes = new_figure(len(parts), width=6.0, height=4.2)
+    for ax, part, stat in zip(axes, parts, stats):
+        taus, profiles, cis = bootstrap.performance_profiles(stat.profile_scores)
+        names = {m: f"{m} (n={len(s)})" for m, s in stat.profile_scores.items()}
+        plot_utils.plot_performance_profiles(
+            {names[m]: p for m, p in profiles.items()}, taus, performance_profile_cis={names[m]: c for m, c in cis.items()},
+            ax=ax, colors={names[m]: colors[m] for m in names},
+            xlabel=f"{part.metric.rpartition('/')[2]} τ (last {LAST_EVALUATIONS} mean)",
+            ylabel="fraction of seed-task scores > τ", labelsize="medium", ticklabelsize="small")
+        ax.set_title(part.env)
         ax.legend(fontsize="small")
     fig.savefig(path, dpi=100)
 
@@ -293,7 +452,8 @@ def analyse_checkpoint(path: str) -> CheckpointAnalysis:
     obs, task_ids = collect_observations(task_set)
     pca = task_weight_pca(actor)
     label = method_label({"model_config": config.model_config, "pcgrad": getattr(config, "pcgrad", False),
-                          "cosine_loss_coeff": getattr(config, "cosine_loss_coeff", 0)})
+                          "cosine_loss_coeff": getattr(config, "cosine_loss_coeff", 0),
+                          "learner_precision": getattr(config, "learner_precision", None)})
     return CheckpointAnalysis(
         path=str(path), env=str(config.env), method=label, tasks=task_set.task_names,
         num_experts=actor.cfg.k, num_observations=len(obs), mean_abs_cosine=mean_abs_cosine(actor, obs, task_ids),
@@ -341,20 +501,33 @@ def task_set_results(trials: list[Trial], metric: str | None, marks: str | None)
     return parts
 
 
-def summary_text(results_dir: str, parts: list[TaskSetResults], left_out: list[Trial],
-                 analysis: CheckpointAnalysis | None) -> str:
-    """summary.md: per task set the metric and the table, the seeds per method, the checkpoint."""
+def summary_text(results_dir: str, parts: list[TaskSetResults], stats: list[TaskSetStatistics],
+                 bootstrap: Bootstrap, left_out: list[Trial], analysis: CheckpointAnalysis | None) -> str:
+    """summary.md: how the numbers are made, per task set the metric and the tables, the seeds per
+    method, the checkpoint."""
     lines = [f"# Report: {results_dir}", "",
-             (f"x axis: `{X_KEY}`; an evaluation sits at `{EVAL_X_KEY}`, the env steps of the weights it evaluated, where its run logs them. Curves: mean over seeds and its 95% confidence interval "
-              "(mean ± t_{0.975,n-1}·std/√n). Tables: mean ± std over seeds (sample std) of each seed's "
-              "last evaluation at or before the env-step mark; the last column, the mean of each seed's last "
-              f"{LAST_EVALUATIONS} evaluations. Runs that have not reached a mark (still running, or "
-              "stopped early) are left out of its cells, which then say n=."), "",
+             (f"x axis: `{X_KEY}`; an evaluation sits at `{EVAL_X_KEY}`, the env steps of the weights it evaluated, "
+              "where its run logs them. A method is one label: `model_config.method`/`heads`, `+transfer(<base "
+              "experiment>)` for a trial that loaded its experts from a base run, `+pcgrad`, `+cos`, `+bf16`, and "
+              "`key=value` for any other setting that differs between the task set's trials; its seeds are its trials."),
+             "",
+             (f"Statistics: rliable {RLIABLE_VERSION} (Agarwal et al. 2021) on [seeds, tasks] score matrices: in a "
+              "column, each seed's last evaluation at or before the env-step mark of every task (the last column: "
+              f"the mean of each seed's last {LAST_EVALUATIONS} evaluations); runs that have not reached a mark are "
+              "left out of its cells, which then say n=. IQM: `metrics.aggregate_iqm` (the mean of the middle 50% "
+              "of all seed-task scores); mean: `metrics.aggregate_mean`. Brackets: 95% percentile CIs of "
+              "`library.get_interval_estimates`' stratified bootstrap (seeds resampled within each task, "
+              f"{bootstrap.reps} replications, RandomState({bootstrap.seed})). P(X > Y): "
+              "`metrics.probability_of_improvement` (per task the probability that a seed of X scores above one "
+              "of Y, averaged over tasks), its CI from the same bootstrap of both methods' seeds. Curves: the mean "
+              "with its bootstrap CI at every evaluation. With a handful of seeds the CIs are wide and their ends "
+              "rest on few distinct values: read them as such."), "",
              "![learning curves](learning_curves.png)", ""]
     if any(part.per_task for part in parts):
         lines += ["![per-task curves](per_task_curves.png)", ""]
-    for part in parts:
-        lines += [f"## {part.env}", "", f"Metric: `{part.metric}`.", "", *marks_table(part), "", *per_task_table(part)]
+    lines += ["![performance profiles](performance_profiles.png)", ""]
+    for part, stat in zip(parts, stats):
+        lines += task_set_lines(part, stat)
     lines += ["## Seeds", ""]
     lines += [f"- {part.env} {method}: {len(trials)} seed(s): {', '.join(t.path.name for t in trials)}"
               for part in parts for method, trials in part.methods.items()]
@@ -365,32 +538,40 @@ def summary_text(results_dir: str, parts: list[TaskSetResults], left_out: list[T
     return "\n".join(lines) + "\n"
 
 
-def write_figures(parts: list[TaskSetResults], analysis: CheckpointAnalysis | None, out_dir: Path) -> list[Path]:
-    """learning_curves.png, per_task_curves.png (if any per-task results), task_weights_pca.png."""
+def write_figures(parts: list[TaskSetResults], stats: list[TaskSetStatistics], bootstrap: Bootstrap,
+                  analysis: CheckpointAnalysis | None, out_dir: Path) -> list[Path]:
+    """learning_curves.png, per_task_curves.png (if any per-task results), performance_profiles.png,
+    task_weights_pca.png (with a checkpoint)."""
     written = [out_dir / "learning_curves.png"]
-    plot_curves([(part.env, part.methods, part.metric) for part in parts], written[0])
-    panels = [(task if len(parts) == 1 else f"{part.env}: {task}", part.methods, key)
+    plot_curves([(part.env, part.methods, part.score_keys) for part in parts], bootstrap, written[0])
+    panels = [(task if len(parts) == 1 else f"{part.env}: {task}", part.methods, [key])
               for part in parts for task, key in part.per_task.items()]
     if panels:
         written.append(out_dir / "per_task_curves.png")
-        plot_curves(panels, written[-1])
+        plot_curves(panels, bootstrap, written[-1])
+    written.append(out_dir / "performance_profiles.png")
+    plot_profiles(parts, stats, bootstrap, written[-1])
     if analysis is not None and analysis.pca is not None:
         written.append(out_dir / "task_weights_pca.png")
         plot_pca(analysis, written[-1])
     return written
 
 
-def make_report(results_dir: str, out: str | None = None, metric: str | None = None,
-                marks: str | None = None, checkpoint: str | None = None) -> Report:
-    """Reads and checks everything first, then writes the figures and summary.md under `out`."""
+def make_report(results_dir: str, out: str | None = None, metric: str | None = None, marks: str | None = None,
+                checkpoint: str | None = None, bootstrap: Bootstrap = Bootstrap()) -> Report:
+    """Reads and checks everything first, then writes the figures, aggregates.json and summary.md under `out`."""
+    if bootstrap.reps < 1:
+        raise UsageError(f"--bootstrap-reps {bootstrap.reps} is not a number of replications; use e.g. --bootstrap-reps 2000")
     trials = load_trials(results_dir)
     parts = task_set_results(trials, metric, marks)
     reported = {t.path for part in parts for seeds in part.methods.values() for t in seeds}
     analysis = analyse_checkpoint(checkpoint) if checkpoint else None
 
+    stats = [task_set_statistics(part, bootstrap) for part in parts]
     out_dir = Path(out).expanduser() if out else Path(results_dir).expanduser() / "report"
     out_dir.mkdir(parents=True, exist_ok=True)
-    summary = summary_text(results_dir, parts, [t for t in trials if t.path not in reported], analysis)
-    files = write_figures(parts, analysis, out_dir)
+    summary = summary_text(results_dir, parts, stats, bootstrap, [t for t in trials if t.path not in reported], analysis)
+    files = write_figures(parts, stats, bootstrap, analysis, out_dir)
+    (out_dir / "aggregates.json").write_text(json.dumps(statistics_json(parts, stats, bootstrap), indent=1))
     (out_dir / "summary.md").write_text(summary)
-    return Report(summary, [*files, out_dir / "summary.md"])
+    return Report(summary, [*files, out_dir / "aggregates.json", out_dir / "summary.md"])

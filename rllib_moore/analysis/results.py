@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 from collections import defaultdict
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from functools import cached_property
 from pathlib import Path
 
@@ -22,6 +22,12 @@ EVAL_X_KEY = "evaluation/weights_env_steps"
 FINAL_EVALUATION_FILE = "final_evaluation.json"
 SUCCESS_KEY = "evaluation/env_runners/success_rate_mean"
 RETURN_KEY = "evaluation/env_runners/episode_return_mean"
+# Config keys (settings' names) that method_label spells out, that tell the seeds of one method
+# apart, or that Trial.env groups by; any other key that differs between trials joins the label.
+LABELLED_KEYS = frozenset({
+    "seed", "env", "env_config/tasks", "model_config/method", "model_config/heads", "model_config/transfer_from",
+    "pcgrad", "cosine_loss_coeff", "learner_precision",
+})
 
 
 @dataclass
@@ -38,10 +44,6 @@ class Trial:
         env = str(self.config.get("env", "?"))
         tasks = (self.config.get("env_config") or {}).get("tasks")
         return f"{env} [{', '.join(short_task_name(t) for t in tasks)}]" if tasks else env
-
-    @property
-    def method(self) -> str:
-        return method_label(self.config)
 
     @cached_property
     def keys(self) -> set[str]:
@@ -60,19 +62,72 @@ class Trial:
 
 
 def method_label(config: dict) -> str:
-    """'moore/multi', plus '+pcgrad', '+cos' and '+bf16' when the config turns them on."""
+    """'moore/multi', plus '+transfer(<base experiment>)', '+pcgrad', '+cos' (its coefficient where
+    not 1: '+cos(0.5)') and '+bf16' when the config sets them."""
     from rllib_moore.modules.config import METHOD_ALIASES, NetworkConfig
 
     model = config.get("model_config") or {}
     method = model.get("method", NetworkConfig.method)
     label = f"{METHOD_ALIASES.get(method, method)}/{model.get('heads', NetworkConfig.heads)}"  # old runs' 'mtppo' too
+    if model.get("transfer_from"):
+        label += f"+transfer({transfer_source(model['transfer_from'])})"
     if config.get("pcgrad"):
         label += "+pcgrad"
-    if (config.get("cosine_loss_coeff") or 0) > 0:
-        label += "+cos"
+    cosine = config.get("cosine_loss_coeff") or 0
+    if cosine > 0:
+        label += "+cos" if cosine == 1 else f"+cos({cosine:g})"
     if config.get("learner_precision") == "bf16":
         label += "+bf16"
     return label
+
+
+def transfer_source(source: str | dict) -> str:
+    """The base run a transfer trial loaded its experts from: {experiment: NAME} -> NAME; a path
+    <experiment>/<trial>/checkpoint_N[/...] -> <experiment>; any other path as it is."""
+    if isinstance(source, dict):
+        return str(source.get("experiment", source))
+    parts = Path(str(source)).parts
+    checkpoints = [i for i, part in enumerate(parts) if part.startswith("checkpoint_")]
+    return parts[checkpoints[-1] - 2] if checkpoints and checkpoints[-1] >= 2 else str(source)
+
+
+def settings(config: dict) -> dict[str, str]:
+    """{'a/b': JSON of its value} of a trial's config, model_config keys it leaves out at their defaults."""
+    from rllib_moore.modules.config import NetworkConfig
+
+    defaults = {f.name: getattr(NetworkConfig, f.name) for f in fields(NetworkConfig)}
+    full = {**config, "model_config": {**defaults, **(config.get("model_config") or {})}}
+
+    def flat(value, prefix: str) -> dict[str, str]:
+        if isinstance(value, dict) and value:
+            return {k: v for key, item in value.items() for k, v in flat(item, f"{prefix}{key}/").items()}
+        return {prefix.rstrip("/"): json.dumps(value, sort_keys=True)}
+
+    return flat(full, "")
+
+
+def method_labels(trials: list[Trial]) -> dict[Path, str]:
+    """{trial directory: its method's label}: method_label, plus 'key=value' for every other config
+    key (leaf name for model_config keys) whose value differs between these trials, the seed aside,
+    so that trials of different settings never count as seeds of one method."""
+    values = {trial.path: settings(trial.config) for trial in trials}
+    keys = sorted({key for v in values.values() for key in v} - LABELLED_KEYS)
+    differing = [key for key in keys if len({v.get(key) for v in values.values()}) > 1]
+
+    def label(trial: Trial) -> str:
+        own = values[trial.path]
+        extra = "".join(f"+{key.removeprefix('model_config/')}={show(own.get(key))}" for key in differing)
+        return method_label(trial.config) + extra
+
+    return {trial.path: label(trial) for trial in trials}
+
+
+def show(value: str | None) -> str:
+    """A setting's JSON as a label shows it: 'moore' for '"moore"', 'unset' for a missing key."""
+    if value is None:
+        return "unset"
+    loaded = json.loads(value)
+    return loaded if isinstance(loaded, str) else json.dumps(loaded, separators=(",", ":"))
 
 
 def flatten(result: dict, prefix: str = "") -> dict:
@@ -121,11 +176,18 @@ def load_trials(results_dir: str | Path) -> list[Trial]:
 
 
 def group_trials(trials: list[Trial]) -> dict[str, dict[str, list[Trial]]]:
-    """{task set: {method: its trials (the seeds)}}, both sorted."""
-    groups: dict[str, dict[str, list[Trial]]] = defaultdict(lambda: defaultdict(list))
+    """{task set: {method label (method_labels, among that task set's trials): its trials (the seeds)}},
+    both sorted."""
+    by_env: dict[str, list[Trial]] = defaultdict(list)
     for trial in trials:
-        groups[trial.env][trial.method].append(trial)
-    return {env: dict(sorted(methods.items())) for env, methods in sorted(groups.items())}
+        by_env[trial.env].append(trial)
+    groups = {}
+    for env, env_trials in sorted(by_env.items()):
+        labels, methods = method_labels(env_trials), defaultdict(list)
+        for trial in env_trials:
+            methods[labels[trial.path]].append(trial)
+        groups[env] = dict(sorted(methods.items()))
+    return groups
 
 
 def choose_metrics(trials: list[Trial], metric: str | None) -> dict[str, str]:
