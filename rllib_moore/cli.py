@@ -369,7 +369,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--checkpoint", help="a trial checkpoint: also the task-weight PCA and the experts' mean |cosine|")
     rp.add_argument("--bootstrap-reps", type=int,
                     help="replications of rliable's stratified bootstrap behind every CI (default: BOOTSTRAP_REPS of rllib_moore/analysis/statistics.py)")
-    rp.add_argument("--bootstrap-seed", type=int, help="seed of the bootstrap's RandomState (default 0)")
+    rp.add_argument("--bootstrap-seed", type=int, help="seed of the bootstrap's random draws (default 0)")
     rp.set_defaults(func=report)
     return parser
 

@@ -207,7 +207,13 @@ def test_bootstrap_interval_stays_within_the_scores_where_t_runs_outside():
     assert returns.mean() - t_half < 0 and returns.mean() + t_half > 1  # the t band: about [-1.1, 1.8]
     mean = Bootstrap(reps=500).aggregates(returns)["mean"]
     assert (mean.point, mean.num_seeds) == (pytest.approx(1 / 3), 3) and 0 <= mean.low < mean.point < mean.high <= 1
-    assert Bootstrap(reps=500).aggregates(returns) == Bootstrap(reps=500).aggregates(returns)  # seeded: reproducible
+    scores = np.random.default_rng(1).random((5, 3))
+    first = Bootstrap(reps=200).aggregates(scores)
+    state = np.random.get_state()
+    assert Bootstrap(reps=200, seed=1).aggregates(scores) != first  # the seed matters
+    assert np.array_equal(np.random.get_state()[1], state[1])  # and the global RNG is left as it was
+    np.random.rand(7)
+    assert Bootstrap(reps=200).aggregates(scores) == first  # reproducible whatever the global RNG's state
     constant = Bootstrap(reps=50).aggregates(np.full((4, 2), 0.5))["IQM"]
     assert (constant.low, constant.point, constant.high) == pytest.approx((0.5, 0.5, 0.5))
 

@@ -517,7 +517,7 @@ def summary_text(results_dir: str, parts: list[TaskSetResults], stats: list[Task
               "left out of its cells, which then say n=. IQM: `metrics.aggregate_iqm` (the mean of the middle 50% "
               "of all seed-task scores); mean: `metrics.aggregate_mean`. Brackets: 95% percentile CIs of "
               "`library.get_interval_estimates`' stratified bootstrap (seeds resampled within each task, "
-              f"{bootstrap.reps} replications, RandomState({bootstrap.seed})). P(X > Y): "
+              f"{bootstrap.reps} replications, NumPy's RNG seeded with {bootstrap.seed} for each). P(X > Y): "
               "`metrics.probability_of_improvement` (per task the probability that a seed of X scores above one "
               "of Y, averaged over tasks), its CI from the same bootstrap of both methods' seeds. Curves: the mean "
               "with its bootstrap CI at every evaluation. With a handful of seeds the CIs are wide and their ends "

@@ -5,7 +5,8 @@ another with its CI, and performance profiles (score distributions)."""
 
 from __future__ import annotations
 
-import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from importlib.metadata import version
 
@@ -31,18 +32,27 @@ class Interval:
 
 @dataclass(frozen=True)
 class Bootstrap:
-    """rliable's stratified bootstrap: seeds resampled within each task, `reps` times, from a
-    RandomState seeded with `seed` (each call its own, so every number is reproducible alone)."""
+    """rliable's stratified bootstrap: seeds resampled within each task, `reps` times, with NumPy's
+    global RNG seeded with `seed` for each call (so every number is reproducible on its own)."""
 
     reps: int = BOOTSTRAP_REPS
     seed: int = 0
 
+    @contextmanager
+    def seeded(self) -> Iterator[None]:
+        """NumPy's global RNG seeded for the block, then restored: rliable's bootstraps draw their
+        indices with np.random.choice (its random_state argument does not reach them)."""
+        state = np.random.get_state()
+        np.random.seed(self.seed)
+        try:
+            yield
+        finally:
+            np.random.set_state(state)
+
     def estimates(self, scores: dict, func) -> tuple[dict, dict]:
         """rly.get_interval_estimates: {key: func(its scores)} and {key: [2, ...] 95% percentile CIs}."""
-        with warnings.catch_warnings():  # arch prefers a Generator; rliable passes a RandomState
-            warnings.filterwarnings("ignore", message="random_state is deprecated", category=FutureWarning)
-            return rly.get_interval_estimates(scores, func, reps=self.reps, confidence_interval_size=CONFIDENCE,
-                                              random_state=np.random.RandomState(self.seed))
+        with self.seeded():
+            return rly.get_interval_estimates(scores, func, reps=self.reps, confidence_interval_size=CONFIDENCE)
 
     def aggregates(self, scores: np.ndarray) -> dict[str, Interval]:
         """{'IQM', 'mean'} of a [seeds, tasks] score matrix: metrics.aggregate_iqm over all its
@@ -66,12 +76,12 @@ class Bootstrap:
 
     def performance_profiles(self, scores: dict[str, np.ndarray]) -> tuple[np.ndarray, dict, dict]:
         """(thresholds tau, {method: fraction of its seed-task scores > tau}, {method: [2, tau] CIs}):
-        rly.create_performance_profile over the range of all the scores (rliable seeds none of its
-        bootstrap: the bands, drawn only, vary a little from run to run)."""
+        rly.create_performance_profile over the range of all the scores."""
         values = np.concatenate([s.ravel() for s in scores.values()])
         low, high = float(values.min()), float(values.max())
         taus = np.linspace(low, high if high > low else low + 1.0, PROFILE_THRESHOLDS)
-        profiles, cis = rly.create_performance_profile(scores, taus, reps=self.reps, confidence_interval_size=CONFIDENCE)
+        with self.seeded():
+            profiles, cis = rly.create_performance_profile(scores, taus, reps=self.reps, confidence_interval_size=CONFIDENCE)
         return taus, profiles, cis
 
 
