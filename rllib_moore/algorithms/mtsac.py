@@ -381,5 +381,5 @@ def load_replay_file(file: str) -> dict:
         except pickle.UnpicklingError:  # an older file's numpy arrays
             with torch.serialization.safe_globals(numpy_types):
                 return torch.load(file, weights_only=True)
-    except (pickle.UnpicklingError, EOFError, RuntimeError) as error:
+    except (pickle.UnpicklingError, EOFError, RuntimeError, OSError) as error:
         raise ValueError(f"{file} is not a complete replay file ({error}); restore the trial's previous checkpoint") from error

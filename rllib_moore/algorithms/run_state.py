@@ -117,8 +117,11 @@ class ResumableRun:
             set_process_rng_state(state[PROCESS_RNG])
 
     def step(self):
-        """One iteration; first every env runner learns that iteration `self.iteration` starts."""
+        """One iteration; first the env runners learn that iteration `self.iteration` starts (all of
+        them with reset_envs_each_iteration; else the local one, the only one a restore sets)."""
         iteration, reset = self.iteration, bool(self.config.reset_envs_each_iteration)
-        self.env_runner_group.foreach_env_runner(
-            lambda runner: runner.begin_iteration(iteration, reset), local_env_runner=True)
+        if reset:
+            self.env_runner_group.foreach_env_runner(lambda runner: runner.begin_iteration(iteration, True))
+        elif self.env_runner is not None:
+            self.env_runner.begin_iteration(iteration, False)
         return super().step()

@@ -7,6 +7,7 @@ Observation convention, shared by MiniGrid and MetaWorld:
 from __future__ import annotations
 
 import functools
+import importlib
 from dataclasses import dataclass
 from typing import Callable
 
@@ -188,9 +189,12 @@ def _custom_task_set(name: str, tasks: list[str]) -> TaskSet:
     """A task set of any gymnasium ids; MiniGrid ids get the paper's observation."""
     import minigrid  # noqa: F401
 
-    known = set(gym.registry)
     for task in tasks:
-        if task not in known:
+        module, _, env_id = task.rpartition(":")  # gymnasium's "module:id": importing module registers id
+        if module:
+            importlib.import_module(module)
+        known = set(gym.registry)
+        if env_id not in known:
             raise ValueError(unknown_name_message("task", task, sorted(known)))
     if all(t.startswith("MiniGrid-") for t in tasks):
         return _minigrid_task_set(name, tasks)

@@ -1,0 +1,323 @@
+"""Issue 22: a resumed run is the same run. N iterations straight give the same weights, to the
+last bit, as N/2, a checkpoint, a restore and N/2 more: through the Python API (MTPPO on MT3,
+MTSAC on MT10 with reset_envs_each_iteration, the rule for the MuJoCo envs a checkpoint cannot
+save) and through `rllib train file` with Ctrl-C (MTPPO) or SIGKILL in the middle of a
+checkpoint's replay write (MTSAC) and `--resume`. Also: the package's own checkpoint file (the
+replay) is written atomically and loads with weights_only=True, and the sub-env states."""
+
+from __future__ import annotations
+
+import os
+import re
+import shlex
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from ray.rllib.algorithms.algorithm import Algorithm
+
+from rllib_moore.algorithms import MTPPOConfig, MTSACConfig
+from rllib_moore.algorithms.mtsac import REPLAY_STATE_FILE, load_replay_file, save_atomically
+from rllib_moore.algorithms.replay import TaskBalancedReplay
+from rllib_moore.algorithms.run_state import BetweenEpisodesPickler, env_state, restore_env
+from rllib_moore.checkpoints import load_policy
+from rllib_moore.envs import get_task_set
+
+TESTS = Path(__file__).resolve().parent
+RLLIB = shutil.which("rllib") or str(Path(sys.executable).with_name("rllib"))
+PROGRESS = re.compile(r"_(\d{5}) \| it (\d+) \| (\d+) steps")
+
+
+def _weights(module) -> dict[str, torch.Tensor]:
+    return {k: v.detach().clone() for k, v in module.state_dict().items()}
+
+
+def _assert_same_weights(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    different = {k: float((a[k] - b[k]).abs().max()) for k in a if not torch.equal(a[k], b[k])}
+    assert not different, f"weights differ (max |diff| per tensor): {different}"
+
+
+# ---------------------------------------------------------------------------------------
+# The pieces: sub-envs and the replay file.
+
+
+def _roll(env, actions) -> list:
+    """(obs, reward) of every step of `actions`, resetting (unseeded) when an episode ends."""
+    out = []
+    for action in actions:
+        obs, reward, terminated, truncated, _ = env.step(action)
+        out.append((obs["obs"].copy(), reward))
+        if terminated or truncated:
+            out.append((env.reset()[0]["obs"].copy(), 0.0))
+    return out
+
+
+def test_minigrid_sub_env_continues_exactly_from_its_saved_state():
+    rng = np.random.default_rng(0)
+    env = get_task_set("minigrid/MT3").make(2)  # MemoryS11
+    env.reset(seed=3)
+    _roll(env, rng.integers(7, size=40))  # mid-episode, after resets
+    copy = restore_env(env_state(env))
+    actions = rng.integers(7, size=300)
+    for (o1, r1), (o2, r2) in zip(_roll(env, actions), _roll(copy, actions), strict=True):
+        assert np.array_equal(o1, o2) and r1 == r2
+
+
+def test_metaworld_env_is_not_saved_mid_episode_but_exactly_between_episodes():
+    rng = np.random.default_rng(0)
+    env = get_task_set("metaworld/MT10-rand").make(2)
+    env.reset(seed=3)
+    assert env_state(env) is None  # MuJoCo: the rule covers it (reset_envs_each_iteration)
+    for _ in range(150):  # to the 150-step horizon
+        *_, terminated, truncated, _ = env.step(rng.uniform(-1, 1, 4))
+        if terminated or truncated:
+            break
+    blob = BetweenEpisodesPickler.dumps(env)
+    assert len(blob) < 1_000_000  # without the 44 MB MjModel / MjData
+    copy = restore_env(blob)
+    first = env.reset()[0]["obs"], copy.reset()[0]["obs"]
+    assert np.array_equal(*first)
+    actions = rng.uniform(-1, 1, (200, 4))
+    for (o1, r1), (o2, r2) in zip(_roll(env, actions), _roll(copy, actions), strict=True):
+        assert np.array_equal(o1, o2) and r1 == r2
+
+
+def test_replay_file_is_atomic_loads_weights_only_and_a_cut_file_fails_clearly(tmp_path):
+    replay = TaskBalancedReplay(2, 50, obs_dim=3, act_dim=1, seed=0)
+    n = 30
+    replay.add(np.repeat([0, 1], n), obs=np.random.rand(2 * n, 3), actions=np.random.rand(2 * n, 1),
+               rewards=np.random.rand(2 * n), new_obs=np.random.rand(2 * n, 3), terminateds=np.zeros(2 * n))
+    replay.sample(4)  # the generator moves on
+    file = tmp_path / REPLAY_STATE_FILE
+    save_atomically({"replay": replay.get_state(), "steps_per_task": n}, str(file))
+    assert sorted(p.name for p in tmp_path.iterdir()) == [REPLAY_STATE_FILE]  # no temporary file left
+    state = torch.load(file, weights_only=True)  # tensors and plain containers only
+    restored = TaskBalancedReplay(2, 50, obs_dim=3, act_dim=1, seed=1)
+    restored.set_state(state["replay"])
+    ours, theirs = replay.sample(5, num_batches=2), restored.sample(5, num_batches=2)
+    for key, value in ours.items():
+        assert torch.equal(value, theirs[key]), key
+    with pytest.raises(ValueError, match="capacity"):
+        TaskBalancedReplay(2, 20, obs_dim=3, act_dim=1).set_state(state["replay"])
+
+    file.write_bytes(file.read_bytes()[: file.stat().st_size // 2])  # as a kill in mid-write would leave it
+    with pytest.raises(ValueError, match="not a complete replay file"):
+        load_replay_file(str(file))
+
+
+# ---------------------------------------------------------------------------------------
+# Python API: N straight against N/2 + save_to_path + Algorithm.from_checkpoint + N/2.
+
+
+def _mtppo_config() -> MTPPOConfig:
+    return (
+        MTPPOConfig()
+        .environment("minigrid/MT3")
+        .rl_module(model_config={"method": "moore", "num_experts": 2, "heads": "multi"})
+        .multitask(steps_per_task=32, minibatch_size_per_task=16, eval_episodes_per_task=1, pcgrad=True)
+        .training(num_epochs=2)
+        .debugging(seed=0)
+    )
+
+
+def _mtsac_config() -> MTSACConfig:
+    # Meta-World's MuJoCo envs are not saved mid-episode: the rule makes the continuation exact.
+    return (
+        MTSACConfig()
+        .environment("metaworld/MT10-rand")
+        .rl_module(model_config={"method": "moore", "num_experts": 2, "expert_hidden": [64, 64]})
+        .multitask(steps_per_iteration=20, batch_size_per_task=8, replay_capacity_per_task=1000,
+                   learning_starts_per_task=10, actor_warmup_per_task=15, eval_episodes_per_task=1,
+                   eval_envs_per_task=1)
+        .update_from_dict({"reset_envs_each_iteration": True})
+        .debugging(seed=0)
+    )
+
+
+@pytest.mark.parametrize("make_config", [_mtppo_config, _mtsac_config], ids=["mtppo", "mtsac"])
+def test_resumed_run_is_the_same_run(ray_local, tmp_path, make_config):
+    def evaluation(result: dict) -> float:
+        return result["evaluation"]["env_runners"]["episode_return_mean"]
+
+    algo = make_config().build_algo()
+    straight = [evaluation(algo.train()) for _ in range(2)]
+    straight_weights = _weights(algo.learner_group._learner.module["default_policy"])
+    algo.stop()
+
+    algo = make_config().build_algo()
+    resumed = [evaluation(algo.train())]
+    checkpoint = algo.save_to_path(str(tmp_path / "checkpoint"))
+    algo.stop()
+    algo = Algorithm.from_checkpoint(checkpoint)
+    try:
+        result = algo.train()
+        resumed.append(evaluation(result))
+        assert result["training_iteration"] == 2
+        resumed_weights = _weights(algo.learner_group._learner.module["default_policy"])
+    finally:
+        algo.stop()
+    assert resumed == straight  # the evaluation's envs and actions too
+    _assert_same_weights(straight_weights, resumed_weights)  # bit for bit: CPU kernels are deterministic
+
+
+# ---------------------------------------------------------------------------------------
+# rllib train file: Ctrl-C, SIGKILL during a checkpoint write, --resume.
+
+SMALL_MT3 = """\
+resume-mt3:
+  run: MTPPO
+  env: minigrid/MT3
+  stop: {training_iteration: 4}
+  config:
+    seed: 0
+    model_config: {method: moore, num_experts: 2, heads: multi}
+    steps_per_task: 32
+    minibatch_size_per_task: 16
+    num_epochs: 1
+    eval_episodes_per_task: 1
+    evaluation_parallel_to_training: false
+"""
+# Two 20,000-d tasks (tests/wide_env.py): iteration i's checkpoint writes i x 100 transitions of
+# 160 kB each (48 MB at iteration 3), long enough to be killed in the middle.
+WIDE_SAC = """\
+resume-wide:
+  run: MTSAC
+  env: metaworld/MT10-rand
+  stop: {training_iteration: 4}
+  config:
+    seed: 0
+    env_config: {tasks: ["wide_env:WideObs-v0", "wide_env:WideObs-v0"]}
+    model_config: {method: moore, num_experts: 2, expert_hidden: [16]}
+    steps_per_iteration: 50
+    learning_starts_per_task: 10
+    actor_warmup_per_task: 20
+    batch_size_per_task: 8
+    replay_capacity_per_task: 1000
+    evaluation_interval: null
+"""
+
+
+def _cli_env(tmp_path: Path) -> dict:
+    pythonpath = os.pathsep.join(p for p in (str(TESTS), os.environ.get("PYTHONPATH")) if p)
+    (tmp_path / "tmp").mkdir(exist_ok=True)
+    # TMPDIR: where Tune's trainables write a checkpoint before it is recorded (the kill test
+    # watches it); Ray's own session files stay in /tmp (socket paths have a length limit).
+    return {**os.environ, "RAY_ENABLE_UV_RUN_RUNTIME_ENV": "0", "PYTHONPATH": pythonpath,
+            "TUNE_GLOBAL_CHECKPOINT_S": "2", "TMPDIR": str(tmp_path / "tmp"), "RAY_TMPDIR": "/tmp"}
+
+
+def _train_args(yaml_file: Path, storage: Path) -> list[str]:
+    return [RLLIB, "train", "file", str(yaml_file), "--local-mode", "--checkpoint-freq", "1",
+            "--checkpoint-at-end", "--storage-path", str(storage), "--ray-num-cpus", "2"]
+
+
+def _final_weights(exp_dir: Path) -> dict[str, torch.Tensor]:
+    """The module weights of the experiment's (one trial's) last checkpoint."""
+    last = max(exp_dir.glob("*/checkpoint_*"), key=lambda p: int(p.name.rsplit("_", 1)[1]))
+    return _weights(load_policy(last).module)
+
+
+def _recorded_checkpoint(exp_dir: Path) -> int:
+    """The iteration of the latest checkpoint in Tune's experiment state (what --resume restores)."""
+    from ray.tune import ExperimentAnalysis, ResultGrid
+
+    result = next(iter(ResultGrid(ExperimentAnalysis(str(exp_dir)))))
+    return max((metrics["training_iteration"] for _, metrics in result.best_checkpoints or []), default=0)
+
+
+def _recorded_checkpoint_now(exp_dir: Path) -> int:
+    """_recorded_checkpoint, or 0 while Tune has not written (or is writing) its experiment state."""
+    try:
+        return _recorded_checkpoint(exp_dir) if list(exp_dir.glob("experiment_state-*.json")) else 0
+    except Exception:  # a state file in the middle of being written: read it again later
+        return 0
+
+
+def _straight_run(tmp_path: Path, yaml_file: Path) -> dict[str, torch.Tensor]:
+    storage = tmp_path / "straight"
+    out = subprocess.run(_train_args(yaml_file, storage), cwd=tmp_path, env=_cli_env(tmp_path),
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    return _final_weights(storage / yaml_file.read_text().split(":", 1)[0])
+
+
+def _kill_group(proc: subprocess.Popen, sig: int) -> None:
+    try:
+        os.killpg(proc.pid, sig)
+    except ProcessLookupError:
+        pass
+
+
+def test_ctrl_c_stops_cleanly_says_how_to_resume_and_the_resumed_run_is_the_same(tmp_path):
+    yaml_file = tmp_path / "mt3.yaml"
+    yaml_file.write_text(SMALL_MT3)
+    straight = _straight_run(tmp_path, yaml_file)
+
+    storage, env = tmp_path / "results", _cli_env(tmp_path)
+    lines = []
+    proc = subprocess.Popen(_train_args(yaml_file, storage), cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        for line in proc.stdout:
+            lines.append(line)
+            if " | it 2 | " in line:
+                _kill_group(proc, signal.SIGINT)  # Ctrl-C: the terminal signals the whole group
+        proc.wait(timeout=120)
+    finally:
+        _kill_group(proc, signal.SIGKILL)
+    output = "".join(lines)
+    assert proc.returncode == 130, output[-3000:]
+    hints = [line for line in lines if line.startswith("rllib: interrupted; resume with: ")]
+    assert len(hints) == 1, output[-3000:]
+    command = shlex.split(hints[0].split(": ", 2)[2])
+    assert command[:3] == ["rllib", "train", "file"] and command[-1] == "--resume"
+    resume_from = _recorded_checkpoint(storage / "resume-mt3")
+    assert resume_from >= 1  # iteration 1's checkpoint was recorded before iteration 2 ended
+
+    out = subprocess.run([RLLIB, *command[1:]], cwd="/", env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    assert [int(it) for _, it, _ in PROGRESS.findall(out.stdout)] == list(range(resume_from + 1, 5))
+    _assert_same_weights(straight, _final_weights(storage / "resume-mt3"))
+
+
+def test_run_killed_while_writing_a_checkpoint_resumes_from_the_last_complete_one(tmp_path):
+    yaml_file = tmp_path / "wide.yaml"
+    yaml_file.write_text(WIDE_SAC)
+    straight = _straight_run(tmp_path, yaml_file)
+
+    storage, env = tmp_path / "results", _cli_env(tmp_path)
+    exp_dir = storage / "resume-wide"
+    with open(tmp_path / "killed.out", "w") as log:
+        proc = subprocess.Popen(_train_args(yaml_file, storage), cwd=tmp_path, env=env, stdout=log,
+                                stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        # First a checkpoint in Tune's experiment state, then the next replay write: kill in it.
+        deadline = time.monotonic() + 240
+        while not _recorded_checkpoint_now(exp_dir):
+            assert proc.poll() is None and time.monotonic() < deadline, (tmp_path / "killed.out").read_text()[-3000:]
+            time.sleep(0.3)
+        while not (partial := list((tmp_path / "tmp").glob(f"*/{REPLAY_STATE_FILE}.tmp-*"))):
+            assert proc.poll() is None and time.monotonic() < deadline, (tmp_path / "killed.out").read_text()[-3000:]
+            time.sleep(0.002)
+        _kill_group(proc, signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        _kill_group(proc, signal.SIGKILL)
+    killed_in = partial[0].parent
+    assert not (killed_in / REPLAY_STATE_FILE).exists()  # the kill came in the middle of the write
+    resume_from = _recorded_checkpoint(exp_dir)
+    assert 1 <= resume_from < 4
+
+    out = subprocess.run(_train_args(yaml_file, storage) + ["--resume"], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    progress = [(int(it), int(steps)) for _, it, steps in PROGRESS.findall(out.stdout)]
+    assert progress == [(it, it * 100) for it in range(resume_from + 1, 5)]
+    _assert_same_weights(straight, _final_weights(exp_dir))
