@@ -127,6 +127,10 @@ def _mtppo_config() -> MTPPOConfig:
     )
 
 
+def _mtppo_remote_runner_config() -> MTPPOConfig:
+    return _mtppo_config().env_runners(num_env_runners=1)  # its sampling state goes into the algorithm's
+
+
 def _mtsac_config() -> MTSACConfig:
     # Meta-World's MuJoCo envs are not saved mid-episode: the rule makes the continuation exact.
     return (
@@ -141,7 +145,8 @@ def _mtsac_config() -> MTSACConfig:
     )
 
 
-@pytest.mark.parametrize("make_config", [_mtppo_config, _mtsac_config], ids=["mtppo", "mtsac"])
+@pytest.mark.parametrize("make_config", [_mtppo_config, _mtppo_remote_runner_config, _mtsac_config],
+                         ids=["mtppo", "mtppo-remote-runner", "mtsac"])
 def test_resumed_run_is_the_same_run(ray_local, tmp_path, make_config):
     def evaluation(result: dict) -> float:
         return result["evaluation"]["env_runners"]["episode_return_mean"]

@@ -141,6 +141,8 @@ class MultiTaskEnvRunner(SingleAgentEnvRunner):
             return  # not yet sampled: the first call resets as a new runner's does
         vector_env = self.env.unwrapped
         if all(blob is not None for blob in state["envs"]):
+            for env in vector_env.envs:
+                env.close()
             vector_env.envs = [restore_env(blob) for blob in state["envs"]]
             self._ongoing_episodes, self._obs = pickle.loads(state["episodes"])
             self._ongoing_episodes_for_metrics.clear()

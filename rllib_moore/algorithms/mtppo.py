@@ -46,7 +46,7 @@ from rllib_moore.algorithms.evaluation import EvaluatedWeightsSteps
 from rllib_moore.algorithms.guards import NonFiniteUpdateGuard
 from rllib_moore.algorithms.pcgrad import pcgrad_mean
 from rllib_moore.algorithms.precision import MixedPrecisionLearner
-from rllib_moore.algorithms.run_state import ResumableRun
+from rllib_moore.algorithms.run_state import LearnerProcessRNG, ResumableRun
 from rllib_moore.envs.multitask import OBS, TASK_ID, task_set_of
 from rllib_moore.modules.network import MooreNetwork
 from rllib_moore.modules.precision import float32_under_autocast
@@ -232,7 +232,7 @@ def _accumulate(total: torch.Tensor | None, grad: torch.Tensor | None, param: to
     return total.add_(grad)
 
 
-class MTPPOTorchLearner(MixedPrecisionLearner, NonFiniteUpdateGuard, PPOTorchLearner):
+class MTPPOTorchLearner(LearnerProcessRNG, MixedPrecisionLearner, NonFiniteUpdateGuard, PPOTorchLearner):
     """PPO loss with a separate actor/critic optimiser and a critic trained for fewer epochs;
     optionally PCGrad over the per-task losses and the cosine regulariser.
 

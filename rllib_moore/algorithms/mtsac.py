@@ -47,7 +47,7 @@ from rllib_moore.algorithms.evaluation import EvaluatedWeightsSteps
 from rllib_moore.algorithms.guards import NonFiniteUpdateGuard
 from rllib_moore.algorithms.paco_maskout import KeepAllRows, TaskLossMaskout
 from rllib_moore.algorithms.precision import MixedPrecisionLearner
-from rllib_moore.algorithms.run_state import ResumableRun
+from rllib_moore.algorithms.run_state import LearnerProcessRNG, ResumableRun
 from rllib_moore.algorithms.replay import TaskBalancedReplay
 from rllib_moore.envs.multitask import TASK_ID, task_set_of, with_trial_seed
 from rllib_moore.modules import sac_module as out
@@ -148,7 +148,7 @@ class MTSACConfig(MultiTaskConfigMixin, SACConfig):
         super().validate()
 
 
-class MTSACTorchLearner(MixedPrecisionLearner, NonFiniteUpdateGuard, TorchLearner):
+class MTSACTorchLearner(LearnerProcessRNG, MixedPrecisionLearner, NonFiniteUpdateGuard, TorchLearner):
     """The SAC losses with a per-task temperature; targets follow with tau after every step."""
 
     @override(TorchLearner)

@@ -5,7 +5,9 @@ RLlib's checkpoints hold the weights, optimiser states and counters. A run also 
 torch's, numpy's and Python's global generators (action sampling in the env runners, SAC's
 reparameterisation noise, RLlib's minibatch shuffling with numpy), and its envs carry state
 (the ongoing episodes, each env's own generator). These are saved with the component that owns
-them: the driver's generators in the algorithm's state, a remote env runner's in its own.
+them: the driver's generators in the algorithm's state, an env runner's sub-envs, episodes and
+evaluator in its own (a remote runner's, with its process's generators, in the algorithm's too:
+RLlib saves the local runner only).
 
 An env is saved by pickling it, which restores MiniGrid envs exactly. A MuJoCo env (Meta-World)
 is not: its pickle (Meta-World's __getstate__) keeps qpos/qvel only, not the mocap targets, the
@@ -27,6 +29,7 @@ import numpy as np
 import torch
 
 PROCESS_RNG = "process_rng"  # state key: the process's torch / numpy / Python generators
+REMOTE_SAMPLING = "remote_env_runner_sampling"  # state key: {worker index: its sampling state}
 ITERATION_SEED_STRIDE = 100_003  # seed offset of iteration i's resets (reset_envs_each_iteration)
 
 
@@ -99,29 +102,61 @@ def iteration_env_seed(first_sub_env_seed: int | None, iteration: int) -> int | 
     return None if first_sub_env_seed is None else first_sub_env_seed + ITERATION_SEED_STRIDE * iteration
 
 
-class ResumableRun:
-    """Algorithm mixin: the driver's generators in the checkpoint, and every env runner told when
-    an iteration starts (reset_envs_each_iteration, and the resets a restore left pending)."""
+class LearnerProcessRNG:
+    """Learner mixin: a remote learner's (num_learners > 0) process generators in its state; the
+    driver's learner draws from the driver's, which the algorithm's state holds. RLlib seeds every
+    learner alike and gives all of them the first one's state on restore."""
 
     def get_state(self, components=None, *, not_components=None, **kwargs) -> dict:
-        """RLlib's algorithm state plus this process's generators."""
+        """RLlib's learner state plus, in a learner process of its own, that process's generators."""
         state = super().get_state(components, not_components=not_components, **kwargs)
-        if self._check_component(PROCESS_RNG, components, not_components):
+        if self.config.num_learners > 0 and self._check_component(PROCESS_RNG, components, not_components):
             state[PROCESS_RNG] = process_rng_state()
         return state
 
     def set_state(self, state: dict) -> None:
-        """Restores RLlib's state, then the generators (last: restoring the rest draws from them)."""
+        """Restores RLlib's learner state, then the generators."""
         super().set_state(state)
         if PROCESS_RNG in state:
             set_process_rng_state(state[PROCESS_RNG])
 
+
+class ResumableRun:
+    """Algorithm mixin: the driver's generators and the remote env runners' sampling states in the
+    checkpoint, and every env runner told when an iteration starts (reset_envs_each_iteration,
+    and the resets a restore left pending)."""
+
+    def get_state(self, components=None, *, not_components=None, **kwargs) -> dict:
+        """RLlib's algorithm state plus this process's generators and the remote env runners'
+        sampling states (RLlib saves the local env runner's only)."""
+        from rllib_moore.algorithms.env_runner import SAMPLING_STATE
+
+        state = super().get_state(components, not_components=not_components, **kwargs)
+        if self._check_component(PROCESS_RNG, components, not_components):
+            state[PROCESS_RNG] = process_rng_state()
+        if self._check_component(REMOTE_SAMPLING, components, not_components) and self.env_runner_group is not None:
+            state[REMOTE_SAMPLING] = dict(self.env_runner_group.foreach_env_runner(
+                lambda runner: (runner.worker_index, runner.get_state(components=SAMPLING_STATE)[SAMPLING_STATE]),
+                local_env_runner=False))
+        return state
+
+    def set_state(self, state: dict) -> None:
+        """Restores RLlib's state, the remote env runners' sampling, then this process's
+        generators (last: restoring the rest draws from them)."""
+        from rllib_moore.algorithms.env_runner import SAMPLING_STATE
+
+        super().set_state(state)
+        remote = state.get(REMOTE_SAMPLING)
+        if remote and self.env_runner_group is not None:
+            self.env_runner_group.foreach_env_runner(
+                lambda runner: runner.worker_index in remote and runner.set_state(
+                    {SAMPLING_STATE: remote[runner.worker_index]}),
+                local_env_runner=False)
+        if PROCESS_RNG in state:
+            set_process_rng_state(state[PROCESS_RNG])
+
     def step(self):
-        """One iteration; first the env runners learn that iteration `self.iteration` starts (all of
-        them with reset_envs_each_iteration; else the local one, the only one a restore sets)."""
+        """One iteration; first every env runner learns that iteration `self.iteration` starts."""
         iteration, reset = self.iteration, bool(self.config.reset_envs_each_iteration)
-        if reset:
-            self.env_runner_group.foreach_env_runner(lambda runner: runner.begin_iteration(iteration, True))
-        elif self.env_runner is not None:
-            self.env_runner.begin_iteration(iteration, False)
+        self.env_runner_group.foreach_env_runner(lambda runner: runner.begin_iteration(iteration, reset))
         return super().step()
