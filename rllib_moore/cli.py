@@ -307,6 +307,11 @@ def format_parameter_counts() -> str:
 
 def report(args: argparse.Namespace) -> int:
     """Writes a sweep's figures and summary.md (rllib_moore.analysis); prints the summary."""
+    try:
+        import rliable  # noqa: F401
+    except ImportError:
+        raise UsageError("rllib report needs rliable, the package's `report` extra: "
+                         "pip install -c constraints.txt -e \".[report]\" (or rllib-moore[report])") from None
     from rllib_moore.analysis.report import make_report
     from rllib_moore.analysis.statistics import Bootstrap
 
