@@ -304,3 +304,15 @@ def test_a_run_that_has_not_reached_a_mark_is_left_out_of_its_cell():
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert cells[:2] == ["moore/multi", "2"] and interval(cells[2])[0] == pytest.approx(0.3)  # at 200 both runs count
     assert cells[3] == "0.400 [0.400, 0.400] (n=1)" and cells[4] == "0.250 [0.250, 0.250] (n=1)"  # at 400 and over the last 10 only the finished one
+
+
+def test_report_without_rliable_names_the_report_extra(tmp_path):
+    """rliable is the `report` extra: without it `rllib report` exits 2 with one line saying what to install."""
+    shadow = tmp_path / "no_rliable"
+    shadow.mkdir()
+    (shadow / "rliable.py").write_text("raise ImportError('rliable is not installed')\n")
+    env = {**os.environ, "PYTHONPATH": f"{shadow}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    out = subprocess.run([RLLIB, "report", str(tmp_path)], capture_output=True, text=True, timeout=120, env=env)
+    assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1, out.stderr
+    assert 'pip install -c constraints.txt -e ".[report]"' in out.stderr
+    assert not (tmp_path / "report").exists()
