@@ -38,6 +38,11 @@ def _weights(module) -> dict[str, torch.Tensor]:
     return {k: v.detach().clone() for k, v in module.state_dict().items()}
 
 
+def _learner_weights(algo) -> dict[str, torch.Tensor]:
+    """The learner's module weights (the first learner's, where they run in processes of their own)."""
+    return {k: torch.as_tensor(v).clone() for k, v in algo.learner_group.get_weights()["default_policy"].items()}
+
+
 def _assert_same_weights(a: dict, b: dict) -> None:
     assert a.keys() == b.keys()
     different = {k: float((a[k] - b[k]).abs().max()) for k in a if not torch.equal(a[k], b[k])}
@@ -131,6 +136,10 @@ def _mtppo_remote_runner_config() -> MTPPOConfig:
     return _mtppo_config().env_runners(num_env_runners=1)  # its sampling state goes into the algorithm's
 
 
+def _mtppo_remote_learner_config() -> MTPPOConfig:
+    return _mtppo_config().learners(num_learners=1)  # the learner's generators go into its own state
+
+
 def _mtsac_config() -> MTSACConfig:
     # Meta-World's MuJoCo envs are not saved mid-episode: the rule makes the continuation exact.
     return (
@@ -145,15 +154,15 @@ def _mtsac_config() -> MTSACConfig:
     )
 
 
-@pytest.mark.parametrize("make_config", [_mtppo_config, _mtppo_remote_runner_config, _mtsac_config],
-                         ids=["mtppo", "mtppo-remote-runner", "mtsac"])
+@pytest.mark.parametrize("make_config", [_mtppo_config, _mtppo_remote_runner_config, _mtppo_remote_learner_config,
+                                         _mtsac_config], ids=["mtppo", "mtppo-remote-runner", "mtppo-remote-learner", "mtsac"])
 def test_resumed_run_is_the_same_run(ray_local, tmp_path, make_config):
     def evaluation(result: dict) -> float:
         return result["evaluation"]["env_runners"]["episode_return_mean"]
 
     algo = make_config().build_algo()
     straight = [evaluation(algo.train()) for _ in range(2)]
-    straight_weights = _weights(algo.learner_group._learner.module["default_policy"])
+    straight_weights = _learner_weights(algo)
     algo.stop()
 
     algo = make_config().build_algo()
@@ -165,7 +174,7 @@ def test_resumed_run_is_the_same_run(ray_local, tmp_path, make_config):
         result = algo.train()
         resumed.append(evaluation(result))
         assert result["training_iteration"] == 2
-        resumed_weights = _weights(algo.learner_group._learner.module["default_policy"])
+        resumed_weights = _learner_weights(algo)
     finally:
         algo.stop()
     assert resumed == straight  # the evaluation's envs and actions too
