@@ -13,10 +13,10 @@ An env is saved by pickling it, which restores MiniGrid envs exactly. A MuJoCo e
 is not: its pickle (Meta-World's __getstate__) keeps qpos/qvel only, not the mocap targets, the
 solver's warm start or the model fields its reset rewrote, so the continuation would differ. Such
 an env is not saved; the restored env runner starts new episodes instead, every sub-env reset
-with its iteration seed (iteration_env_seed). With `reset_envs_each_iteration: true` (the authors'
-protocol: MushroomRL's Core resets every env at the start of each epoch, docs/authors_settings.md,
-"Details found in the authors' code") an uninterrupted run does the same at the start of every
-iteration, so a resumed run is the same run for every env (tests/test_resume.py).
+with its iteration seed (iteration_env_seed). With `reset_envs_each_iteration: true` an
+uninterrupted run does the same at the start of every iteration, so a resumed run is the same run
+for every env (tests/test_resume.py). That is the authors' protocol, MushroomRL's Core resetting
+every env at the start of each epoch (docs/authors_settings.md, Details found in the authors' code).
 """
 
 from __future__ import annotations
