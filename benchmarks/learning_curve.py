@@ -1,5 +1,6 @@
 """The evaluation curve of one `rllib train file` trial as JSON: env steps, wall-clock, the
-evaluation metric (mean and per task) at every iteration, and the learner's losses.
+evaluation metric (mean and per task) at every iteration, the learner's losses, and where each
+iteration's wall-clock went (sampling, updates, evaluation).
 
     python benchmarks/learning_curve.py ray_results/mt10-moore/<trial> --out benchmarks/results/mt10_moore_learning.json
 """
@@ -9,6 +10,21 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+
+
+def time_split(result: dict) -> dict:
+    """An iteration's wall-clock split, in seconds. RLlib's timers are means per call (EMA), so
+    sampling and updates are estimated as mean x training_step calls (MTSAC: one sample call and
+    one learner update per training_step); evaluation in parallel to training overlaps the rest."""
+    timers = result.get("timers") or {}
+    calls = result.get("num_training_step_calls_per_iteration") or 0
+    return {
+        "iteration_s": result.get("time_this_iter_s"),
+        "sampling_s_estimate": timers.get("env_runner_sampling_timer", 0.0) * calls,
+        "updates_s_estimate": timers.get("learner_update_timer", 0.0) * calls,
+        "evaluation_s": timers.get("evaluation_iteration"),
+        "training_step_calls": calls,
+    }
 
 
 def curve(trial_dir: Path) -> dict:
@@ -26,6 +42,7 @@ def curve(trial_dir: Path) -> dict:
             f"eval_{metric}_mean": ev.get(f"{metric}_mean" if metric == "success_rate" else metric),
             "eval_per_task": {task: v.get(metric) for task, v in (ev.get("per_task") or {}).items()},
             "learner": {k: v for k, v in learner.items() if k.endswith(("loss", "_mean", "entropy"))},
+            "time": time_split(result),
         })
     params = json.loads((trial_dir / "params.json").read_text())
     provenance = trial_dir / "provenance.json"  # the trial's package versions and git commit, per start
