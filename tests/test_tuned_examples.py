@@ -80,3 +80,17 @@ def test_issue_21_transfer_sweeps_with_five_seeds(base, novel, k):
         transfer = {str(v["model_config"].get("transfer_from")) for v in grid}
         assert transfer == ({str({"experiment": f"{base}-base"})} if name.endswith("transfer") else {"None"})
         assert spec["checkpoint_config"]["checkpoint_at_end"] is True and spec["stop"] == {"training_iteration": 100}
+
+
+def test_issue_20_new_methods_on_mt3_three_seeds_each_build():
+    """minigrid_mt3_new_methods.yaml: CARE, FiLM, Soft-Modules, PaCo x seeds 0-2, multi-head, and every
+    variant builds into a validated config, as `rllib train file` does."""
+    from rllib_moore.spec import build_config
+
+    spec = load_experiments(str(ROOT / "tuned_examples/sweeps/minigrid_mt3_new_methods.yaml"))["mt3-new-methods"]
+    grid = expand_grid(spec["config"])
+    assert {(v["seed"], v["model_config"]["method"]) for v in grid} == {
+        (s, m) for s in range(3) for m in ("care", "film", "soft_modules", "paco")}
+    assert spec["stop"] == {"training_iteration": 100} and all(v["model_config"]["heads"] == "multi" for v in grid)
+    for variant in grid:
+        build_config(spec["run"], spec["env"], variant)
