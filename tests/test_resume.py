@@ -132,12 +132,10 @@ def _mtppo_config() -> MTPPOConfig:
     )
 
 
-def _mtppo_remote_runner_config() -> MTPPOConfig:
-    return _mtppo_config().env_runners(num_env_runners=1)  # its sampling state goes into the algorithm's
-
-
-def _mtppo_remote_learner_config() -> MTPPOConfig:
-    return _mtppo_config().learners(num_learners=1)  # the learner's generators go into its own state
+def _mtppo_remote_config() -> MTPPOConfig:
+    # A remote env runner's sampling state goes into the algorithm's, a remote learner's
+    # generators into its own state (without either, the weights differ by 0.007 / 0.002).
+    return _mtppo_config().env_runners(num_env_runners=1).learners(num_learners=1)
 
 
 def _mtsac_config() -> MTSACConfig:
@@ -154,8 +152,8 @@ def _mtsac_config() -> MTSACConfig:
     )
 
 
-@pytest.mark.parametrize("make_config", [_mtppo_config, _mtppo_remote_runner_config, _mtppo_remote_learner_config,
-                                         _mtsac_config], ids=["mtppo", "mtppo-remote-runner", "mtppo-remote-learner", "mtsac"])
+@pytest.mark.parametrize("make_config", [_mtppo_config, _mtppo_remote_config, _mtsac_config],
+                         ids=["mtppo", "mtppo-remote-runner-and-learner", "mtsac"])
 def test_resumed_run_is_the_same_run(ray_local, tmp_path, make_config):
     def evaluation(result: dict) -> float:
         return result["evaluation"]["env_runners"]["episode_return_mean"]
