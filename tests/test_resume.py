@@ -134,8 +134,11 @@ def _mtppo_config() -> MTPPOConfig:
 
 def _mtppo_remote_config() -> MTPPOConfig:
     # A remote env runner's sampling state goes into the algorithm's, a remote learner's
-    # generators into its own state (without either, the weights differ by 0.007 / 0.002).
-    return _mtppo_config().env_runners(num_env_runners=1).learners(num_learners=1)
+    # generators into its own state (without either, the weights differ by 0.007 / 0.002), and
+    # so does the remote evaluation env runner's (without it, the evaluations differ).
+    # (The runners take no CPU of their own: with one each, the 2-CPU Ray instance has one left for the learner.)
+    return (_mtppo_config().env_runners(num_env_runners=1, num_cpus_per_env_runner=0).learners(num_learners=1)
+            .evaluation(evaluation_num_env_runners=1))
 
 
 def _mtsac_config() -> MTSACConfig:
@@ -153,10 +156,12 @@ def _mtsac_config() -> MTSACConfig:
 
 
 @pytest.mark.parametrize("make_config", [_mtppo_config, _mtppo_remote_config, _mtsac_config],
-                         ids=["mtppo", "mtppo-remote-runner-and-learner", "mtsac"])
+                         ids=["mtppo", "mtppo-remote-runners-and-learner", "mtsac"])
 def test_resumed_run_is_the_same_run(ray_local, tmp_path, make_config):
-    def evaluation(result: dict) -> float:
-        return result["evaluation"]["env_runners"]["episode_return_mean"]
+    def evaluation(result: dict) -> tuple[float, int]:
+        # The steps too: early returns are mostly 0, episode lengths follow every sampled action.
+        evaluated = result["evaluation"]["env_runners"]
+        return evaluated["episode_return_mean"], evaluated["num_env_steps_sampled"]
 
     algo = make_config().build_algo()
     straight = [evaluation(algo.train()) for _ in range(2)]

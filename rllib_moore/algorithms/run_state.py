@@ -6,8 +6,8 @@ torch's, numpy's and Python's global generators (action sampling in the env runn
 reparameterisation noise, RLlib's minibatch shuffling with numpy), and its envs carry state
 (the ongoing episodes, each env's own generator). These are saved with the component that owns
 them: the driver's generators in the algorithm's state, an env runner's sub-envs, episodes and
-evaluator in its own (a remote runner's, with its process's generators, in the algorithm's too:
-RLlib saves the local runner only).
+evaluator in its own (a remote runner's, training's or evaluation's, with its process's
+generators, in the algorithm's too: RLlib saves the local runners only).
 
 An env is saved by pickling it, which restores MiniGrid envs exactly. A MuJoCo env (Meta-World)
 is not: its pickle (Meta-World's __getstate__) keeps qpos/qvel only, not the mocap targets, the
@@ -30,6 +30,7 @@ import torch
 
 PROCESS_RNG = "process_rng"  # state key: the process's torch / numpy / Python generators
 REMOTE_SAMPLING = "remote_env_runner_sampling"  # state key: {worker index: its sampling state}
+REMOTE_EVAL_SAMPLING = "remote_eval_env_runner_sampling"  # the same, of the evaluation's env runners
 ITERATION_SEED_STRIDE = 100_003  # seed offset of iteration i's resets (reset_envs_each_iteration)
 
 
@@ -102,6 +103,24 @@ def iteration_env_seed(first_sub_env_seed: int | None, iteration: int) -> int | 
     return None if first_sub_env_seed is None else first_sub_env_seed + ITERATION_SEED_STRIDE * iteration
 
 
+def _remote_sampling_states(group) -> dict:
+    """{worker index: sampling state} of a group's remote env runners."""
+    from rllib_moore.algorithms.env_runner import SAMPLING_STATE
+
+    return dict(group.foreach_env_runner(
+        lambda runner: (runner.worker_index, runner.get_state(components=SAMPLING_STATE)[SAMPLING_STATE]),
+        local_env_runner=False))
+
+
+def _set_remote_sampling_states(group, states: dict) -> None:
+    """Gives each of a group's remote env runners its _remote_sampling_states() entry."""
+    from rllib_moore.algorithms.env_runner import SAMPLING_STATE
+
+    group.foreach_env_runner(
+        lambda runner: runner.worker_index in states and runner.set_state({SAMPLING_STATE: states[runner.worker_index]}),
+        local_env_runner=False)
+
+
 class LearnerProcessRNG:
     """Learner mixin: a remote learner's (num_learners > 0) process generators in its state; the
     driver's learner draws from the driver's, which the algorithm's state holds. RLlib seeds every
@@ -122,38 +141,35 @@ class LearnerProcessRNG:
 
 
 class ResumableRun:
-    """Algorithm mixin: the driver's generators and the remote env runners' sampling states in the
-    checkpoint, and every env runner told when an iteration starts (reset_envs_each_iteration,
+    """Algorithm mixin: the driver's generators and the remote (training and evaluation) env
+    runners' sampling states in the checkpoint, and every env runner told when an iteration starts (reset_envs_each_iteration,
     and the resets a restore left pending)."""
 
     def get_state(self, components=None, *, not_components=None, **kwargs) -> dict:
         """RLlib's algorithm state plus this process's generators and the remote env runners'
-        sampling states (RLlib saves the local env runner's only)."""
-        from rllib_moore.algorithms.env_runner import SAMPLING_STATE
-
+        sampling states, training's and evaluation's (RLlib saves the local env runner's only)."""
         state = super().get_state(components, not_components=not_components, **kwargs)
         if self._check_component(PROCESS_RNG, components, not_components):
             state[PROCESS_RNG] = process_rng_state()
-        if self._check_component(REMOTE_SAMPLING, components, not_components) and self.env_runner_group is not None:
-            state[REMOTE_SAMPLING] = dict(self.env_runner_group.foreach_env_runner(
-                lambda runner: (runner.worker_index, runner.get_state(components=SAMPLING_STATE)[SAMPLING_STATE]),
-                local_env_runner=False))
+        for key, group in self._remote_groups().items():
+            if self._check_component(key, components, not_components):
+                state[key] = _remote_sampling_states(group)
         return state
 
     def set_state(self, state: dict) -> None:
         """Restores RLlib's state, the remote env runners' sampling, then this process's
         generators (last: restoring the rest draws from them)."""
-        from rllib_moore.algorithms.env_runner import SAMPLING_STATE
-
         super().set_state(state)
-        remote = state.get(REMOTE_SAMPLING)
-        if remote and self.env_runner_group is not None:
-            self.env_runner_group.foreach_env_runner(
-                lambda runner: runner.worker_index in remote and runner.set_state(
-                    {SAMPLING_STATE: remote[runner.worker_index]}),
-                local_env_runner=False)
+        for key, group in self._remote_groups().items():
+            if state.get(key):
+                _set_remote_sampling_states(group, state[key])
         if PROCESS_RNG in state:
             set_process_rng_state(state[PROCESS_RNG])
+
+    def _remote_groups(self) -> dict:
+        """{state key: env runner group} of the groups that exist (evaluation's only when it has one)."""
+        groups = {REMOTE_SAMPLING: self.env_runner_group, REMOTE_EVAL_SAMPLING: self.eval_env_runner_group}
+        return {key: group for key, group in groups.items() if group is not None}
 
     def step(self):
         """One iteration; first every env runner learns that iteration `self.iteration` starts."""
