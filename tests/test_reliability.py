@@ -52,26 +52,7 @@ reliability-kill:
     evaluation_parallel_to_training: false
     restart_failed_env_runners: true
 """
-# The MT10 tuned example (tuned_examples/mt10_moore.yaml), small: 20 vector steps (200 env
-# steps) an iteration, updates from iteration 1 on, the replay in every checkpoint, no evaluation.
-SMALL_MT10 = """\
-reliability-kill:
-  run: MTSAC
-  env: metaworld/MT10-rand
-  stop:
-    training_iteration: 6
-  config:
-    seed: {grid_search: [0, 1]}
-    model_config:
-      method: moore
-      num_experts: 2
-    steps_per_iteration: 20
-    learning_starts_per_task: 10
-    batch_size_per_task: 8
-    replay_capacity_per_task: 500
-    evaluation_interval: null
-"""
-KILL_CASES = {"mtppo": (SMALL_MT3, 100 * 3), "mtsac": (SMALL_MT10, 20 * 10)}  # yaml, env steps an iteration
+STEPS_PER_ITERATION = 100 * 3  # SMALL_MT3's env steps an iteration
 PROGRESS = re.compile(r"_(\d{5}) \| it (\d+) \| (\d+) steps")
 
 
@@ -127,11 +108,12 @@ def _wait_for_snapshot(proc, exp_dir: Path, deadline: float) -> dict:
     raise AssertionError(f"no experiment state with 2 checkpoints of trial 00001 in time: {snap}")
 
 
-@pytest.mark.parametrize("algo", sorted(KILL_CASES))
-def test_killed_run_resumes_from_its_last_checkpoint(tmp_path, algo):
-    spec, steps_per_iter = KILL_CASES[algo]
+def test_killed_run_resumes_from_its_last_checkpoint(tmp_path):
+    """MTPPO, two trials one after the other, SIGKILL in the second. (MTSAC killed and resumed, its
+    replay and the same weights as straight: test_resume.py's kill during a checkpoint write.)"""
+    steps_per_iter = STEPS_PER_ITERATION
     yaml_file = tmp_path / "small.yaml"
-    yaml_file.write_text(spec)
+    yaml_file.write_text(SMALL_MT3)
     storage = tmp_path / "results"
     exp_dir = storage / "reliability-kill"
     env = {**os.environ, "RAY_ENABLE_UV_RUN_RUNTIME_ENV": "0",
@@ -183,8 +165,6 @@ def test_killed_run_resumes_from_its_last_checkpoint(tmp_path, algo):
     assert result["training_iteration"] == 6
     assert result["num_env_steps_sampled_lifetime"] == 6 * steps_per_iter
     assert result["iterations_since_restore"] == (6 - resume_from if resume_from < 6 else 6)
-    if algo == "mtsac":  # the replay came back with the checkpoint: 20 transitions per task an iteration
-        assert result["replay_transitions_per_task"] == 6 * 20
     assert _snapshot(exp_dir) == {"00000": ("TERMINATED", 6), "00001": ("TERMINATED", 6)}
 
 

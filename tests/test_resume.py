@@ -7,6 +7,7 @@ replay) is written atomically and loads with weights_only=True, and the sub-env 
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shlex
@@ -337,4 +338,6 @@ def test_run_killed_while_writing_a_checkpoint_resumes_from_the_last_complete_on
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
     progress = [(int(it), int(steps)) for _, it, steps in PROGRESS.findall(out.stdout)]
     assert progress == [(it, it * 100) for it in range(resume_from + 1, 5)]
+    last = json.loads(next(exp_dir.glob("*/result.json")).read_text().splitlines()[-1])
+    assert last["replay_transitions_per_task"] == 4 * 50  # the replay came back with the checkpoint
     _assert_same_weights(straight, _final_weights(exp_dir))

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -183,8 +184,9 @@ def two_node_cluster(tmp_path):
         wait_for_nodes(ray_cli, address, 2, env)
         yield address
     finally:
-        for node in reversed(nodes):
-            os.killpg(node.pid, 15)  # --block: SIGTERM stops the node and its processes
+        for node in nodes:  # the node's processes share its process group (SIGTERM takes ~30 s)
+            os.killpg(node.pid, signal.SIGKILL)
+        for node in nodes:
             node.wait(timeout=60)
         if not existed:  # so that later ray.init() calls do not try to join the stopped cluster
             current.unlink(missing_ok=True)
