@@ -250,27 +250,13 @@ def test_labels_tell_apart_every_setting_that_differs():
     assert labels == {Path("a"): "moe/multi+lr=0.0001", Path("b"): "moe/multi+lr=unset"}
 
 
-@pytest.fixture(scope="module")
-def transfer_sweep(tmp_path_factory) -> Path:
-    """The MiniGrid MT3 -> MT5 transfer sweep file cut to one seed, MOORE alone, two tiny iterations."""
-    work = tmp_path_factory.mktemp("transfer")
-    tiny = {"steps_per_task": 32, "minibatch_size_per_task": 16, "num_epochs": 1, "eval_episodes_per_task": 1,
-            "evaluation_num_env_runners": 0, "evaluation_parallel_to_training": False, "learner_num_threads": 1,
-            "model_config": {"method": "moore"}}
-    out = rllib("train", "file", str(ROOT / "tuned_examples/sweeps/minigrid_transfer_mt3_mt5.yaml"), "--num-seeds", "1",
-                "--stop", '{"training_iteration": 2}', "--config", json.dumps(tiny), "--local-mode",
-                "--max-concurrent-trials", "1", "--storage-path", str(work / "results"), "--ray-num-cpus", "2", cwd=work)
-    assert out.returncode == 0, out.stderr[-3000:]
-    return work / "results"
-
-
-def test_transfer_sweep_report_keeps_transfer_and_scratch_apart(transfer_sweep):
+def test_transfer_sweep_report_keeps_transfer_and_scratch_apart(transfer_sweep):  # conftest.py's sweep
     report(str(transfer_sweep), "--out", str(transfer_sweep / "report"), cwd=transfer_sweep)
     summary = (transfer_sweep / "report" / "summary.md").read_text()
     novel = summary.split("## minigrid/MT5-novel")[1]
-    assert {m: cells[0] for m, cells in table_rows(novel).items()} == {"moore/multi": "1", "moore/multi+transfer(mt3-base)": "1"}
+    assert {m: cells[0] for m, cells in table_rows(novel).items()} == {"moore/multi": "2", "moore/multi+transfer(mt3-base)": "2"}
     assert list(table_rows(novel, "| P(X > Y) |")) == ["moore/multi > moore/multi+transfer(mt3-base)"]
-    assert "- minigrid/MT5-novel moore/multi+transfer(mt3-base): 1 seed(s): " in summary
+    assert "- minigrid/MT5-novel moore/multi+transfer(mt3-base): 2 seed(s): " in summary
     assert list(table_rows(summary.split("## minigrid/MT3")[1])) == ["moore/multi"]
 
 

@@ -111,8 +111,21 @@ def test_transfer_from_a_bad_source_is_one_line_with_the_fix(base_checkpoint, tm
     assert "\n" not in str(error.value)
 
 
-def test_transfer_sweep_through_the_console_script(tmp_path):
-    """Base then transfer experiment in one file; each seed transfers from its own base trial."""
+def test_each_transfer_trial_of_the_sweep_loads_the_base_trial_of_its_seed(transfer_sweep):
+    """tuned_examples/sweeps/minigrid_transfer_mt3_mt5.yaml through the console script
+    (conftest.py's transfer_sweep, seeds 0 and 1): each seed transfers from its own base trial."""
+    transferred = sorted((transfer_sweep / "mt5-transfer").glob("*/params.json"))
+    assert len(transferred) == 2
+    for params in transferred:
+        config = json.loads(params.read_text())
+        source = config["model_config"]["transfer_from"]
+        base_trial = source.split("/mt3-base/")[1].split("/")[0]
+        base_params = json.loads((transfer_sweep / "mt3-base" / base_trial / "params.json").read_text())
+        assert (base_params["seed"], base_params["model_config"]["method"]) == (config["seed"], "moore")
+        assert json.loads((params.parent / "result.json").read_text().splitlines()[-1])["training_iteration"] == 1
+
+
+def test_a_transfer_source_that_is_not_an_earlier_experiment_or_a_checkpoint_exits_2(tmp_path):
     from test_cli import rllib
 
     small = {"steps_per_task": 32, "minibatch_size_per_task": 16, "num_epochs": 1, "eval_episodes_per_task": 1,
@@ -126,17 +139,6 @@ def test_transfer_sweep_through_the_console_script(tmp_path):
                      "config": {**small, "seed": {"grid_search": [0, 1]},
                                 "model_config": {**model, "transfer_from": {"experiment": "base"}}}},
     }
-    (tmp_path / "sweep.yaml").write_text(json.dumps(spec))  # JSON is YAML
-    res = rllib("train", "file", str(tmp_path / "sweep.yaml"), "--local-mode", "--max-concurrent-trials", "1",
-                "--storage-path", str(tmp_path / "results"), "--ray-num-cpus", "2", cwd=tmp_path)
-    assert res.returncode == 0, res.stderr[-3000:]
-    for params in (tmp_path / "results" / "transfer").glob("*/params.json"):
-        config = json.loads(params.read_text())
-        source = config["model_config"]["transfer_from"]
-        base_params = json.loads((tmp_path / "results" / "base").joinpath(source.split("/base/")[1].split("/")[0], "params.json").read_text())
-        assert base_params["seed"] == config["seed"]
-        assert json.loads((params.parent / "result.json").read_text().splitlines()[-1])["training_iteration"] == 1
-
     spec["transfer"]["config"]["model_config"]["transfer_from"] = {"experiment": "later"}
     (tmp_path / "bad.yaml").write_text(json.dumps(spec))
     res = rllib("train", "file", str(tmp_path / "bad.yaml"), "--storage-path", str(tmp_path / "other"), cwd=tmp_path)
