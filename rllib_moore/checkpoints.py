@@ -91,11 +91,14 @@ def final_evaluation_row(checkpoint_dir: str | Path, training_iteration: int, en
 
 def write_final_evaluation(trial) -> None:
     """Evaluates an ended Tune trial's final weights (from its checkpoint at end) into
-    <trial>/final_evaluation.json, if its evaluations ran in parallel to training: those evaluate
-    each iteration's starting weights, so nothing else evaluates the last ones."""
-    config, last = trial.config, trial.last_result or {}
-    if not (config.get("evaluation_parallel_to_training") and config.get("evaluation_interval")):
-        return  # the last row's evaluation already ran on the final weights
+    <trial>/final_evaluation.json, if its last evaluation ran on older ones (parallel evaluation
+    evaluates each iteration's starting weights, so nothing else evaluates the last ones)."""
+    last = trial.last_result or {}
+    # Read from the result, not trial.config: that holds the file's keys only, not the
+    # algorithm's defaults (evaluation_interval 1 there shows as None).
+    evaluated = (last.get("evaluation") or {}).get("weights_env_steps")
+    if evaluated is None or evaluated == last.get("num_env_steps_sampled_lifetime"):
+        return  # no evaluation in the last row, or it already ran on the final weights
     saved = trial.latest_checkpoint_result
     if saved is None or saved.metrics.get("training_iteration") != last.get("training_iteration"):
         logger.warning("trial %s: no checkpoint of its final weights, so they are not evaluated; "

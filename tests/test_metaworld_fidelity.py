@@ -207,28 +207,3 @@ def test_report_places_evaluations_at_their_weights(tmp_path):
     x, y = trial.series("evaluation/env_runners/success_rate_mean")
     assert x.tolist() == [0, 100, 300] and y.tolist() == [0.1, 0.3, 0.5]
     assert trial.series("env_runners/episode_return_mean")[0].tolist() == [100, 200]  # training keys: their own steps
-
-
-def test_a_parallel_tune_run_ends_with_an_evaluation_of_its_final_weights(tmp_path):
-    """Parallel evaluation on one eval env runner: iteration i evaluates the weights it started
-    with; when the trial ends, the callback evaluates the final ones from the checkpoint at end."""
-    from ray import tune
-
-    from rllib_moore.algorithms.mtsac import MTSAC
-    from rllib_moore.analysis.results import FINAL_EVALUATION_FILE, load_trials
-    from rllib_moore.checkpoints import final_evaluation_callback
-
-    cfg = sac_config(**EVAL_TINY, evaluation_parallel_to_training=True, evaluation_num_env_runners=1)
-    tuner = tune.Tuner(MTSAC, param_space=cfg, run_config=tune.RunConfig(
-        name="final", storage_path=str(tmp_path), stop={"training_iteration": 2}, verbose=0,
-        checkpoint_config=tune.CheckpointConfig(checkpoint_at_end=True), callbacks=[final_evaluation_callback()]))
-    [result] = tuner.fit()
-    assert result.error is None
-    rows = [json.loads(line) for line in (Path(result.path) / "result.json").read_text().splitlines()]
-    assert [r["evaluation"]["weights_env_steps"] for r in rows] == [0, 100]  # one iteration behind
-    final = json.loads((Path(result.path) / FINAL_EVALUATION_FILE).read_text())
-    assert final["evaluation"]["weights_env_steps"] == final["num_env_steps_sampled_lifetime"] == 200
-    assert final["evaluation"]["env_runners"]["num_episodes"] == 10
-    [trial] = load_trials(tmp_path / "final")
-    x, _ = trial.series("evaluation/env_runners/success_rate_mean")
-    assert x.tolist() == [0, 100, 200]  # the two parallel evaluations, then the final weights'

@@ -192,16 +192,17 @@ def test_unbalanced_env_counts_are_an_error():
 
 # -- the tuned example through the console script -------------------------------------------------
 
-CLI_SMALL = {**SMALL, "replay_capacity_per_task": 1000}
+CLI_SMALL = {**SMALL, "replay_capacity_per_task": 1000, "learner_num_threads": 1}
 
 
 @pytest.fixture(scope="module")
 def mt10_run(tmp_path_factory) -> dict:
-    """Two iterations of tuned_examples/mt10_moore.yaml in the driver, with a small schedule."""
+    """Two iterations of tuned_examples/mt10_moore.yaml with a small schedule: sampling in the
+    trial's process, evaluation on its own env runner in parallel (as the tuned example has it)."""
     from test_cli import ROOT, rllib
 
     work = tmp_path_factory.mktemp("mt10")
-    res = rllib("train", "file", str(ROOT / "tuned_examples" / "mt10_moore.yaml"), "--local-mode",
+    res = rllib("train", "file", str(ROOT / "tuned_examples" / "mt10_moore.yaml"),
                 "--stop", '{"training_iteration": 2}', "--config", json.dumps(CLI_SMALL),
                 "--checkpoint-at-end", "--storage-path", str(work / "results"), "--ray-num-cpus", "2", cwd=work)
     assert res.returncode == 0, res.stderr[-3000:]
@@ -226,6 +227,22 @@ def test_mt10_tuned_example_runs_two_iterations(mt10_run):
     assert "eval success" in mt10_run["stdout"]
     assert list(trial_dir.glob("events.out.tfevents.*")), "no TensorBoard file"
     assert (mt10_run["checkpoint"] / "task_balanced_replay.pt").is_file()
+
+
+def test_the_tuned_example_ends_with_an_evaluation_of_its_final_weights(mt10_run):
+    """Parallel evaluation: iteration i evaluates the weights it started with; when the trial
+    ends, the final ones are evaluated from the checkpoint at end."""
+    from rllib_moore.analysis.results import FINAL_EVALUATION_FILE, load_trials
+
+    trial_dir = mt10_run["checkpoint"].parent
+    rows = [json.loads(line) for line in (trial_dir / "result.json").read_text().splitlines()]
+    assert [r["evaluation"]["weights_env_steps"] for r in rows] == [0, 200]  # one iteration behind
+    final = json.loads((trial_dir / FINAL_EVALUATION_FILE).read_text())
+    assert final["evaluation"]["weights_env_steps"] == final["num_env_steps_sampled_lifetime"] == 400
+    assert final["evaluation"]["env_runners"]["num_episodes"] == 10
+    [trial] = load_trials(trial_dir.parent)
+    x, _ = trial.series("evaluation/env_runners/success_rate_mean")
+    assert x.tolist() == [0, 200, 400]  # the two parallel evaluations, then the final weights'
 
 
 def test_mt10_checkpoint_is_evaluated(mt10_run):
