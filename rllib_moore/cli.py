@@ -289,20 +289,31 @@ def _numel(net) -> int:
 
 def format_parameter_counts() -> str:
     """The table of `rllib list --params`: every method's and baseline's actor and critic parameters."""
-    from rllib_moore.modules.config import ONE_EXPERT_METHODS
+    from rllib_moore.modules.config import NetworkConfig
     from rllib_moore.modules.methods import METHOD_BUILDERS
 
     lines = ["parameters (default settings, num_experts as the tuned examples; critics: MTSAC's twin Q "
-             "networks together, MTPPO's value network):",
-             f"  {'task set':<20} {'method':<14} {'k':>2} {'actor':>11} {'critics':>11} {'total':>11}"]
+             "networks together, MTPPO's value network; size: experts k, PaCo's parameter sets K, "
+             "Soft-Modules' layers x modules):",
+             f"  {'task set':<20} {'method':<14} {'size':>5} {'actor':>11} {'critics':>11} {'total':>11}"]
     for env, (algorithm, k, like) in PARAMS_TASK_SETS.items():
         rows = {m: {"method": m, "num_experts": k} for m in METHOD_BUILDERS} | PARAMS_BASELINES[algorithm]
         spaces = _spaces(env, like)
         for name, model_config in rows.items():
             actor, critics = parameter_counts(algorithm, env, model_config, spaces)
-            shown_k = 1 if model_config["method"] in ONE_EXPERT_METHODS else k
-            lines.append(f"  {env:<20} {name:<14} {shown_k:>2} {actor:>11,} {critics:>11,} {actor + critics:>11,}")
+            size = _network_size(NetworkConfig.from_model_config(model_config))
+            lines.append(f"  {env:<20} {name:<14} {size:>5} {actor:>11,} {critics:>11,} {actor + critics:>11,}")
     return "\n".join(lines)
+
+
+def _network_size(cfg) -> str:
+    """What sets a method's size: 'K=5' (PaCo's parameter sets), '2x2' (Soft-Modules' layers x
+    modules per layer), else its number of experts k."""
+    if cfg.method == "paco":
+        return f"K={cfg.num_parameter_sets}"
+    if cfg.method == "soft_modules":
+        return f"{cfg.num_layers}x{cfg.num_modules}"
+    return str(cfg.k)
 
 
 def report(args: argparse.Namespace) -> int:

@@ -149,6 +149,8 @@ def test_list_params_prints_every_method_on_mt10_mt50_and_mt3(capsys):
     critics = 2 * (4 * mlp_params((OBS_DIM + ACT_DIM, 400, 400, 400)) + 10 * 4 + 10 * mlp_params((400, 1)))
     assert rows[("metaworld/MT10-rand", "moore")] == ["4", f"{actor:,}", f"{critics:,}", f"{actor + critics:,}"]
     assert rows[("metaworld/MT10-rand", "mtmhsac")][1] == f"{mlp_params((OBS_DIM + 10, 400, 400, 400)) + 10 * mlp_params((400, 8)):,}"
+    # The size column names what sizes each method: PaCo's K parameter sets, Soft-Modules' layers x modules.
+    assert rows[("metaworld/MT10-rand", "paco")][0] == "K=5" and rows[("metaworld/MT10-rand", "soft_modules")][0] == "2x2"
 
 
 def minigrid_batch(num_tasks: int = T) -> dict:
