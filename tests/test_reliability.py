@@ -21,6 +21,7 @@ import ray.tune
 import torch
 
 import crashing_env  # tests/crashing_env.py: registers MiniGrid-CrashOnce-v0
+from test_resume import _assert_same_weights
 from rllib_moore.algorithms.env_runner import RECREATED_ENVS_SEED_STRIDE
 from rllib_moore.algorithms import MTPPOConfig
 
@@ -31,7 +32,8 @@ RLLIB = shutil.which("rllib") or str(Path(sys.executable).with_name("rllib"))
 # Killed and resumed.
 
 # The MT3 tuned example (tuned_examples/minigrid_mt3_moore.yaml), small: 300 env steps an
-# iteration, two trials (seeds) one after the other.
+# iteration, two trials of the same seed one after the other (the first, uninterrupted, is the
+# reference of the second, killed and resumed).
 SMALL_MT3 = """\
 reliability-kill:
   run: MTPPO
@@ -39,7 +41,7 @@ reliability-kill:
   stop:
     training_iteration: 6
   config:
-    seed: {grid_search: [0, 1]}
+    seed: {grid_search: [0, 0]}
     model_config:
       method: moore
       num_experts: 2
@@ -109,8 +111,9 @@ def _wait_for_snapshot(proc, exp_dir: Path, deadline: float) -> dict:
 
 
 def test_killed_run_resumes_from_its_last_checkpoint(tmp_path):
-    """MTPPO, two trials one after the other, SIGKILL in the second. (MTSAC killed and resumed, its
-    replay and the same weights as straight: test_resume.py's kill during a checkpoint write.)"""
+    """MTPPO, two trials of one seed one after the other, SIGKILL in the second: it resumes from its
+    last recorded checkpoint and ends with the first's weights, bit for bit. (MTSAC killed and
+    resumed, its replay back: test_resume.py's kill during a checkpoint write.)"""
     steps_per_iter = STEPS_PER_ITERATION
     yaml_file = tmp_path / "small.yaml"
     yaml_file.write_text(SMALL_MT3)
@@ -166,6 +169,17 @@ def test_killed_run_resumes_from_its_last_checkpoint(tmp_path):
     assert result["num_env_steps_sampled_lifetime"] == 6 * steps_per_iter
     assert result["iterations_since_restore"] == (6 - resume_from if resume_from < 6 else 6)
     assert _snapshot(exp_dir) == {"00000": ("TERMINATED", 6), "00001": ("TERMINATED", 6)}
+    straight, resumed = (_last_checkpoint_weights(next(exp_dir.glob(f"*_{n}_*"))) for n in ("00000", "00001"))
+    _assert_same_weights(straight, resumed)
+
+
+def _last_checkpoint_weights(trial_dir: Path) -> dict[str, torch.Tensor]:
+    from test_resume import _weights
+
+    from rllib_moore.checkpoints import load_policy
+
+    last = max(trial_dir.glob("checkpoint_*"), key=lambda p: int(p.name.rsplit("_", 1)[1]))
+    return _weights(load_policy(last).module)
 
 
 # ---------------------------------------------------------------------------------------
