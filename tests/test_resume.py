@@ -321,8 +321,18 @@ def test_run_killed_while_writing_a_checkpoint_resumes_from_the_last_complete_on
         while not _recorded_checkpoint_now(exp_dir):
             assert proc.poll() is None and time.monotonic() < deadline, (tmp_path / "killed.out").read_text()[-3000:]
             time.sleep(0.3)
-        while not (partial := list((tmp_path / "tmp").glob(f"*/{REPLAY_STATE_FILE}.tmp-*"))):
+        # Stop the run as soon as a write is seen; if it stopped in the middle of it, kill it there,
+        # else (a quiet machine can finish a write before the stop lands) let it go on to the next.
+        tried = set()
+        while True:
             assert proc.poll() is None and time.monotonic() < deadline, (tmp_path / "killed.out").read_text()[-3000:]
+            partial = [p for p in (tmp_path / "tmp").glob(f"*/{REPLAY_STATE_FILE}.tmp-*") if p not in tried]
+            if partial:
+                _kill_group(proc, signal.SIGSTOP)
+                if partial[0].exists() and not (partial[0].parent / REPLAY_STATE_FILE).exists():
+                    break
+                tried.add(partial[0])
+                _kill_group(proc, signal.SIGCONT)
             time.sleep(0.002)
         _kill_group(proc, signal.SIGKILL)
         proc.wait(timeout=30)
