@@ -66,20 +66,30 @@ def test_issue_21_comparisons_are_moore_moe_mtppo_multi_head_seeds_0_to_4(scenar
     assert all(v.get("learner_precision", "fp32") == "fp32" for v in grid)
 
 
-@pytest.mark.parametrize("base, novel, k", [("mt3", "mt5", 2), ("mt5", "mt7", 3)])
-def test_issue_21_transfer_sweeps_with_five_seeds(base, novel, k):
+@pytest.mark.parametrize("base, novel, k, base_experiment, base_methods", [
+    ("mt3", "mt5", 2, "mt3-base", ("moore", "moe")),
+    ("mt5", "mt7", 3, "mt5-comparison", ("moore", "moe", "single_expert"))])
+def test_issue_21_transfer_sweeps_with_five_seeds(base, novel, k, base_experiment, base_methods):
     path = str(ROOT / f"tuned_examples/sweeps/minigrid_transfer_{base}_{novel}.yaml")
     experiments = load_experiments(path, Overrides(num_seeds=5))  # the issue's command: --num-seeds 5
-    assert list(experiments) == [f"{base}-base", f"{novel}-transfer", f"{novel}-scratch"]
+    assert list(experiments) == [base_experiment, f"{novel}-transfer", f"{novel}-scratch"]
     envs = [experiments[name]["env"] for name in experiments]
     assert envs == [f"minigrid/{base.upper()}", f"minigrid/{novel.upper()}-novel", f"minigrid/{novel.upper()}-novel"]
     for name, spec in experiments.items():
         grid = expand_grid(spec["config"])
-        assert {(v["seed"], v["model_config"]["method"]) for v in grid} == {(s, m) for s in range(5) for m in ("moore", "moe")}
+        methods = base_methods if name == base_experiment else ("moore", "moe")
+        assert {(v["seed"], v["model_config"]["method"]) for v in grid} == {(s, m) for s in range(5) for m in methods}
         assert {(v["model_config"]["num_experts"], v["model_config"]["heads"]) for v in grid} == {(k, "multi")}
         transfer = {str(v["model_config"].get("transfer_from")) for v in grid}
-        assert transfer == ({str({"experiment": f"{base}-base"})} if name.endswith("transfer") else {"None"})
+        assert transfer == ({str({"experiment": base_experiment})} if name.endswith("transfer") else {"None"})
         assert spec["checkpoint_config"]["checkpoint_at_end"] is True and spec["stop"] == {"training_iteration": 100}
+
+
+def test_the_mt5_to_mt7_transfer_sweep_starts_with_the_mt5_comparison_itself():
+    """Its base experiment is minigrid_mt5_comparison.yaml's, so one run gives both (at 5 seeds: the same trials)."""
+    comparison = load_experiments(str(ROOT / "tuned_examples/sweeps/minigrid_mt5_comparison.yaml"))
+    transfer = load_experiments(str(ROOT / "tuned_examples/sweeps/minigrid_transfer_mt5_mt7.yaml"), Overrides(num_seeds=5))
+    assert transfer["mt5-comparison"] == comparison["mt5-comparison"]
 
 
 def test_issue_20_new_methods_on_mt3_three_seeds_each_build():

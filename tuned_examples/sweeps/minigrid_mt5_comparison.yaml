@@ -4,7 +4,9 @@
 # MT3 here and not shown to leave its learning unchanged, docs/results/mt3_precision/). The 30-seed
 # version with single heads and PCGrad is minigrid_mt5_methods.yaml. One trial at a time
 # (--max-concurrent-trials 1), --resume after an interruption; `rllib report ray_results/mt5-comparison`
-# makes the figures and rliable's tables.
+# makes the figures and rliable's tables. The same experiment is the first of
+# minigrid_transfer_mt5_mt7.yaml: run that file (--num-seeds 5) to have the comparison and the
+# MT5 -> MT7 transfer's base runs from one set of trials.
 mt5-comparison:
   run: MTPPO
   env: minigrid/MT5
