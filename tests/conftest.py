@@ -34,7 +34,7 @@ def minigrid_space() -> gym.spaces.Dict:
 def transfer_sweep(tmp_path_factory) -> Path:
     """The results directory of tuned_examples/sweeps/minigrid_transfer_mt3_mt5.yaml cut to seeds
     0 and 1, MOORE alone, one tiny iteration (base, transfer and scratch experiments)."""
-    from test_cli import rllib
+    from console import rllib
 
     work = tmp_path_factory.mktemp("transfer")
     tiny = {"steps_per_task": 32, "minibatch_size_per_task": 16, "num_epochs": 1, "eval_episodes_per_task": 1,

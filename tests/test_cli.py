@@ -3,22 +3,10 @@
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-MT3 = ROOT / "tuned_examples" / "minigrid_mt3_moore.yaml"
-RLLIB = shutil.which("rllib") or str(Path(sys.executable).with_name("rllib"))
-
-
-def rllib(*args: str, cwd: Path, timeout: float = 600) -> subprocess.CompletedProcess:
-    env = {**os.environ, "RAY_ENABLE_UV_RUN_RUNTIME_ENV": "0"}
-    return subprocess.run([RLLIB, *args], cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env)
+from console import MT3, ROOT, rllib
 
 
 @pytest.fixture(scope="module")

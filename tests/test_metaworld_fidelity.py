@@ -5,9 +5,7 @@ docs/authors_settings.md, Details found in the authors' code."""
 
 from __future__ import annotations
 
-import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest

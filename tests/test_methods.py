@@ -206,7 +206,7 @@ def test_one_rllib_train_file_iteration_of_every_method_and_of_paco_sac(tmp_path
     learner), one tiny iteration each, local mode. (Every method's SAC module: the tests above.)"""
     import json
 
-    from test_cli import rllib
+    from console import rllib
 
     quiet = {"evaluation_interval": 2, "evaluation_num_env_runners": 0, "evaluation_parallel_to_training": False,
              "eval_episodes_per_task": 1}  # interval 2: the one iteration runs no evaluation

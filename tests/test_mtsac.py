@@ -199,7 +199,7 @@ CLI_SMALL = {**SMALL, "replay_capacity_per_task": 1000, "learner_num_threads": 1
 def mt10_run(tmp_path_factory) -> dict:
     """Two iterations of tuned_examples/mt10_moore.yaml with a small schedule: sampling in the
     trial's process, evaluation on its own env runner in parallel (as the tuned example has it)."""
-    from test_cli import ROOT, rllib
+    from console import ROOT, rllib
 
     work = tmp_path_factory.mktemp("mt10")
     res = rllib("train", "file", str(ROOT / "tuned_examples" / "mt10_moore.yaml"),

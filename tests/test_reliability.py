@@ -21,7 +21,7 @@ import ray.tune
 import torch
 
 import crashing_env  # tests/crashing_env.py: registers MiniGrid-CrashOnce-v0
-from test_resume import _assert_same_weights
+from test_resume import _assert_same_weights, _last_checkpoint_weights
 from rllib_moore.algorithms.env_runner import RECREATED_ENVS_SEED_STRIDE
 from rllib_moore.algorithms import MTPPOConfig
 
@@ -171,15 +171,6 @@ def test_killed_run_resumes_from_its_last_checkpoint(tmp_path):
     assert _snapshot(exp_dir) == {"00000": ("TERMINATED", 6), "00001": ("TERMINATED", 6)}
     straight, resumed = (_last_checkpoint_weights(next(exp_dir.glob(f"*_{n}_*"))) for n in ("00000", "00001"))
     _assert_same_weights(straight, resumed)
-
-
-def _last_checkpoint_weights(trial_dir: Path) -> dict[str, torch.Tensor]:
-    from test_resume import _weights
-
-    from rllib_moore.checkpoints import load_policy
-
-    last = max(trial_dir.glob("checkpoint_*"), key=lambda p: int(p.name.rsplit("_", 1)[1]))
-    return _weights(load_policy(last).module)
 
 
 # ---------------------------------------------------------------------------------------

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from scipy import stats
-from test_cli import RLLIB, rllib
+from console import RLLIB, rllib
 
 from rllib_moore.analysis.report import common_grid
 from rllib_moore.analysis.statistics import Bootstrap

@@ -236,10 +236,16 @@ def _train_args(yaml_file: Path, storage: Path) -> list[str]:
             "--checkpoint-at-end", "--storage-path", str(storage), "--ray-num-cpus", "2"]
 
 
+def _last_checkpoint_weights(trial_dir: Path) -> dict[str, torch.Tensor]:
+    """The module weights of the trial's last checkpoint."""
+    last = max(trial_dir.glob("checkpoint_*"), key=lambda p: int(p.name.rsplit("_", 1)[1]))
+    return _weights(load_policy(last).module)
+
+
 def _final_weights(exp_dir: Path) -> dict[str, torch.Tensor]:
     """The module weights of the experiment's (one trial's) last checkpoint."""
-    last = max(exp_dir.glob("*/checkpoint_*"), key=lambda p: int(p.name.rsplit("_", 1)[1]))
-    return _weights(load_policy(last).module)
+    (trial_dir,) = {p.parent for p in exp_dir.glob("*/checkpoint_*")}
+    return _last_checkpoint_weights(trial_dir)
 
 
 def _recorded_checkpoint(exp_dir: Path) -> int:

@@ -204,7 +204,7 @@ def wait_for_nodes(ray_cli: str, address: str, count: int, env: dict, timeout: f
 
 def test_train_on_an_existing_two_node_cluster(two_node_cluster, tmp_path):
     """The trial on one node, its evaluation env runner on the other (1 CPU each)."""
-    from test_cli import MT3, rllib
+    from console import MT3, rllib
 
     small = {"steps_per_task": 64, "minibatch_size_per_task": 32, "num_epochs": 1, "eval_episodes_per_task": 1}
     res = rllib("train", "file", str(MT3), "--ray-address", two_node_cluster, "--stop", '{"training_iteration": 1}',

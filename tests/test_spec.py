@@ -14,7 +14,7 @@ from rllib_moore.errors import UsageError
 from rllib_moore.rules import SettingError
 from rllib_moore.spec import Overrides, expand_grid, load_experiments
 
-from test_cli import rllib
+from console import rllib
 
 ROOT = Path(__file__).resolve().parents[1]
 MT3 = yaml.safe_load((ROOT / "tuned_examples" / "minigrid_mt3_moore.yaml").read_text())

@@ -126,7 +126,7 @@ def test_each_transfer_trial_of_the_sweep_loads_the_base_trial_of_its_seed(trans
 
 
 def test_a_transfer_source_that_is_not_an_earlier_experiment_or_a_checkpoint_exits_2(tmp_path):
-    from test_cli import rllib
+    from console import rllib
 
     small = {"steps_per_task": 32, "minibatch_size_per_task": 16, "num_epochs": 1, "eval_episodes_per_task": 1,
              "evaluation_num_env_runners": 0, "evaluation_parallel_to_training": False}

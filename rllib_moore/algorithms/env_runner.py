@@ -35,13 +35,12 @@ from ray.rllib.utils.metrics import WEIGHTS_SEQ_NO
 from threadpoolctl import threadpool_limits
 
 from rllib_moore.algorithms.run_state import (
-    BetweenEpisodesPickler, env_state, iteration_env_seed, process_rng_state, restore_env, set_process_rng_state,
+    SAMPLING_STATE, BetweenEpisodesPickler, env_state, iteration_env_seed, process_rng_state, restore_env, set_process_rng_state,
 )
 from rllib_moore.modules.action_sampling import exploration_dist_inputs, sample_actions
 
 logger = logging.getLogger(__name__)
 RECREATED_ENVS_SEED_STRIDE = 1_000_003  # seed offset of the n-th recreation of a runner's envs
-SAMPLING_STATE = "sampling_state"  # env runner state key: what its sampling continues from
 
 
 def evaluator_state(evaluator) -> bytes:

@@ -28,6 +28,7 @@ import cloudpickle
 import numpy as np
 import torch
 
+SAMPLING_STATE = "sampling_state"  # env runner state key: what its sampling continues from
 PROCESS_RNG = "process_rng"  # state key: the process's torch / numpy / Python generators
 REMOTE_SAMPLING = "remote_env_runner_sampling"  # state key: {worker index: its sampling state}
 REMOTE_EVAL_SAMPLING = "remote_eval_env_runner_sampling"  # the same, of the evaluation's env runners
@@ -105,8 +106,6 @@ def iteration_env_seed(first_sub_env_seed: int | None, iteration: int) -> int | 
 
 def _remote_sampling_states(group) -> dict:
     """{worker index: sampling state} of a group's remote env runners."""
-    from rllib_moore.algorithms.env_runner import SAMPLING_STATE
-
     return dict(group.foreach_env_runner(
         lambda runner: (runner.worker_index, runner.get_state(components=SAMPLING_STATE)[SAMPLING_STATE]),
         local_env_runner=False))
@@ -114,8 +113,6 @@ def _remote_sampling_states(group) -> dict:
 
 def _set_remote_sampling_states(group, states: dict) -> None:
     """Gives each of a group's remote env runners its _remote_sampling_states() entry."""
-    from rllib_moore.algorithms.env_runner import SAMPLING_STATE
-
     group.foreach_env_runner(
         lambda runner: runner.worker_index in states and runner.set_state({SAMPLING_STATE: states[runner.worker_index]}),
         local_env_runner=False)
