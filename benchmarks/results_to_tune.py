@@ -8,15 +8,18 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import fields
 from pathlib import Path
 
 import yaml
+
+from rllib_moore.modules.config import NetworkConfig
 
 
 def trial_dir(record: dict, out: Path) -> Path:
     """<out>/<experiment>/<method>_seed<N>/{params.json, result.json} from one benchmark record."""
     spec = next(iter(yaml.safe_load(Path(record["file"]).read_text()).values()))
-    params = {**spec["config"], "env": spec["env"], "seed": record["seed"], "model_config": record["model_config"]}
+    params = {**spec["config"], "env": spec["env"], "seed": record["seed"], "model_config": network_settings(record)}
     path = out / record["experiment"] / f"{record['model_config']['method']}_seed{record['seed']}"
     path.mkdir(parents=True, exist_ok=False)
     (path / "params.json").write_text(json.dumps(params, indent=1))
@@ -33,6 +36,14 @@ def trial_dir(record: dict, out: Path) -> Path:
     if record.get("provenance"):  # as a trial of `rllib train file` records it
         (path / "provenance.json").write_text(json.dumps([record["provenance"]], indent=1))
     return path
+
+
+def network_settings(record: dict) -> dict:
+    """The record's model_config without the keys RLlib's algorithm config adds to it (e.g. PPO's
+    vf_share_layers): a trial's params.json holds only the settings given, so the report would
+    otherwise label the records' methods apart from the same methods run by `rllib train file`."""
+    ours = {f.name for f in fields(NetworkConfig)}
+    return {key: value for key, value in record["model_config"].items() if key in ours}
 
 
 def main() -> None:
