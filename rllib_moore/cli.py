@@ -32,11 +32,14 @@ def train(args: argparse.Namespace) -> int:
     )
     experiments = spec_lib.load_experiments(args.file, overrides)
     storage = Path(args.storage_path or Path.cwd() / "ray_results").expanduser().resolve()
-    for name in experiments:
+    if args.resume and not any((storage / name).is_dir() for name in experiments):
+        names = ", ".join(f"'{name}'" for name in experiments)
+        raise UsageError(f"--resume: no experiment of this file ({names}) in {storage}; run it first without --resume, or pass its --storage-path")
+    for name, spec in experiments.items():
         exp_dir = storage / name
-        if args.resume and not exp_dir.is_dir():
-            raise UsageError(f"--resume: no experiment '{name}' in {storage}; run it first without --resume, or pass its --storage-path")
-        if not args.resume and exp_dir.exists() and any(exp_dir.iterdir()):
+        if args.resume and exp_dir.is_dir():
+            check_resumed_as_started(exp_dir, name, started_as(spec, args))
+        if not args.resume and exp_dir.exists() and any(p.name != STARTED_AS_FILE for p in exp_dir.iterdir()):
             raise UsageError(
                 f"results directory {exp_dir} already exists; pass --resume to continue it, "
                 f"or --storage-path DIR for a new one (nothing was overwritten)"
@@ -76,9 +79,13 @@ def train(args: argparse.Namespace) -> int:
             verbose=1 if args.verbose > 0 else 0,
         )
         exp_path = str(storage / name)
-        if args.resume:
+        # --resume continues the file: its finished experiments end at once, the interrupted one goes
+        # on from its checkpoints, the ones it had not reached start.
+        if args.resume and tune.Tuner.can_restore(exp_path):
             tuner = tune.Tuner.restore(exp_path, trainable=algo_cls, resume_errored=True)
         else:
+            Path(exp_path).mkdir(parents=True, exist_ok=True)
+            (Path(exp_path) / STARTED_AS_FILE).write_text(json.dumps(started_as(spec, args), indent=1, sort_keys=True))
             tuner = tune.Tuner(
                 algo_cls, param_space=param_space, run_config=run_config,
                 tune_config=tune.TuneConfig(num_samples=spec.get("num_samples", 1),
@@ -128,9 +135,14 @@ def unfinished_trials(exp_path: str) -> list[str]:
 
 
 def checkpoint_config(spec: dict, args: argparse.Namespace):
-    """The experiment's checkpoint_config (RLlib's old names accepted), the command line's flags on top."""
+    """The experiment's tune.CheckpointConfig (checkpoint_kwargs)."""
     from ray import tune
 
+    return tune.CheckpointConfig(**checkpoint_kwargs(spec, args))
+
+
+def checkpoint_kwargs(spec: dict, args: argparse.Namespace) -> dict:
+    """The experiment's checkpoint_config (RLlib's old names accepted), the command line's flags on top."""
     given = spec_lib.checkpoint_config_kwargs(spec)
     if args.checkpoint_freq:
         given["checkpoint_frequency"] = args.checkpoint_freq
@@ -138,7 +150,60 @@ def checkpoint_config(spec: dict, args: argparse.Namespace):
         given["checkpoint_at_end"] = True
     if args.keep_checkpoints_num is not None:
         given["num_to_keep"] = args.keep_checkpoints_num
-    return tune.CheckpointConfig(**given)
+    return given
+
+
+# <experiment dir>/started_as.json: what the experiment's first start gave Tune (started_as).
+STARTED_AS_FILE = "started_as.json"
+
+
+def started_as(spec: dict, args: argparse.Namespace) -> dict:
+    """What Tune keeps of an experiment from its first start and a resume cannot change: its
+    trials' configs, stop criteria, checkpointing, concurrency (as JSON holds them)."""
+    return json.loads(json.dumps({
+        "run": spec["run"],
+        "config": spec_lib.config_with_run_options(spec, local_mode=args.local_mode, num_gpus=args.ray_num_gpus),
+        "num_samples": spec.get("num_samples", 1),
+        "stop": spec.get("stop", {}),
+        "checkpoint_config": checkpoint_kwargs(spec, args),
+        "max_concurrent_trials": args.max_concurrent_trials,
+    }))
+
+
+def check_resumed_as_started(exp_dir: Path, name: str, now: dict) -> None:
+    """UsageError where --resume would change what the experiment started with: Tune would go on
+    as it started and silently ignore the change. An experiment started without the record passes."""
+    record = exp_dir / STARTED_AS_FILE
+    if not record.is_file():
+        return
+    then = json.loads(record.read_text())
+    difference = _first_difference({k: then[k] for k in now if k in then}, {k: now[k] for k in now if k in then})
+    if difference:
+        where, was, given = difference
+        raise UsageError(
+            f"--resume: experiment '{name}' started with {where} = {_short_json(was)}, this command gives "
+            f"{_short_json(given)}; a resumed experiment keeps what it started with, so resume with the first "
+            f"run's file and options (the command rllib printed when it stopped), or start a new --storage-path "
+            f"(nothing was changed)")
+
+
+def _first_difference(then, now, where: str = "") -> tuple[str, object, object] | None:
+    """(dotted key, old value, new value) of the first leaf where two JSON values differ, else None."""
+    if isinstance(then, dict) and isinstance(now, dict):
+        for key in sorted(set(then) | set(now)):
+            found = _first_difference(then.get(key, _UNSET), now.get(key, _UNSET), f"{where}.{key}" if where else key)
+            if found:
+                return found
+        return None
+    return None if then == now else (where, then, now)
+
+
+_UNSET = "(not set)"
+
+
+def _short_json(value) -> str:
+    text = value if value is _UNSET else json.dumps(value, sort_keys=True, separators=(",", ":"))
+    return text if len(text) <= 160 else text[:157] + "..."
 
 
 def _make_progress_printer():

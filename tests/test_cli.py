@@ -3,18 +3,22 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import pytest
 
 from console import MT3, ROOT, rllib
 
 
+# The options of the trained fixture's run, which a --resume of it must repeat.
+TRAINED_OPTIONS = ("--local-mode", "--stop", '{"training_iteration": 1}', "--checkpoint-at-end", "--ray-num-cpus", "2")
+
+
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory) -> dict:
     """One real iteration of the MT3 tuned example, sampling in the driver, checkpointed."""
     work = tmp_path_factory.mktemp("train")
-    out = rllib("train", "file", str(MT3), "--local-mode", "--stop", '{"training_iteration": 1}',
-                "--checkpoint-at-end", "--storage-path", str(work / "results"), "--ray-num-cpus", "2", cwd=work)
+    out = rllib("train", "file", str(MT3), *TRAINED_OPTIONS, "--storage-path", str(work / "results"), cwd=work)
     assert out.returncode == 0, out.stderr[-3000:]
     checkpoints = sorted((work / "results").glob("minigrid-mt3-moore/*/checkpoint_*"))
     assert checkpoints, out.stdout[-2000:]
@@ -59,10 +63,37 @@ def test_resume_a_finished_experiment_reruns_nothing(trained):
     trials = sorted(p.name for p in (results / "minigrid-mt3-moore").iterdir() if p.is_dir())
     result_file = trained["checkpoint"].parent / "result.json"
     lines_before = result_file.read_text().count("\n")
-    out = rllib("train", "file", str(MT3), "--local-mode", "--resume", "--storage-path", str(results), cwd=trained["work"])
+    out = rllib("train", "file", str(MT3), *TRAINED_OPTIONS, "--resume", "--storage-path", str(results), cwd=trained["work"])
     assert out.returncode == 0, out.stderr[-3000:]
     assert sorted(p.name for p in (results / "minigrid-mt3-moore").iterdir() if p.is_dir()) == trials
     assert result_file.read_text().count("\n") == lines_before  # the finished trial did not run again
+
+
+def test_resume_refuses_options_that_tune_would_ignore(trained):
+    """A resumed experiment keeps its first start's stop, configs and checkpointing: a --resume that
+    changes one is an error that names it, not a run that silently goes on without it."""
+    results = trained["work"] / "results"
+    before = sorted((p.name, p.stat().st_mtime_ns) for p in results.rglob("*"))
+    longer = [a.replace('"training_iteration": 1', '"training_iteration": 3') for a in TRAINED_OPTIONS]
+    for options, message in ((longer, "stop.training_iteration = 1, this command gives 3"),
+                             ([*TRAINED_OPTIONS, "--config", '{"seed": 5}'], "config.seed = 0, this command gives 5")):
+        out = rllib("train", "file", str(MT3), *options, "--resume", "--storage-path", str(results), cwd=trained["work"])
+        assert out.returncode == 2, out.stderr[-2000:]
+        assert f"--resume: experiment 'minigrid-mt3-moore' started with {message}" in out.stderr, out.stderr[-2000:]
+    assert sorted((p.name, p.stat().st_mtime_ns) for p in results.rglob("*")) == before
+
+
+def test_resume_starts_the_experiments_that_an_interrupted_file_had_not_reached(trained, tmp_path):
+    """A file's later experiments have no directory until they start: --resume runs them."""
+    results = tmp_path / "results"
+    shutil.copytree(trained["work"] / "results", results)
+    two = tmp_path / "two.yaml"
+    two.write_text(MT3.read_text() + "\n" + MT3.read_text().replace("minigrid-mt3-moore:", "second-mt3-moore:", 1))
+    out = rllib("train", "file", str(two), *TRAINED_OPTIONS, "--resume", "--storage-path", str(results), cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert sorted(results.glob("second-mt3-moore/*/checkpoint_*")), out.stdout[-2000:]
+    first = sorted(results.glob("minigrid-mt3-moore/*/checkpoint_*"))
+    assert [p.name for p in first] == [trained["checkpoint"].name]  # the finished one did not run again
 
 
 # The file-level errors; every setting's error is tests/test_spec.py's (in-process, and seven of
@@ -93,7 +124,7 @@ def test_bad_experiment_file(tmp_path, name):
     "args, message",
     [
         (["train", "file", str(MT3), "--stop", "{not json"], "is not a JSON object"),
-        (["train", "file", str(MT3), "--resume"], "no experiment 'minigrid-mt3-moore'"),
+        (["train", "file", str(MT3), "--resume"], "no experiment of this file ('minigrid-mt3-moore')"),
         (["evaluate", "no/such/checkpoint"], "does not exist"),
         (["evaluate", str(ROOT / "tuned_examples")], "is not an RLlib algorithm checkpoint"),
         (["evaluate", str(ROOT), "--episodes", "0"], "--episodes 0 is invalid"),
