@@ -51,13 +51,27 @@ def curve(trial_dir: Path) -> dict:
             "provenance": json.loads(provenance.read_text()) if provenance.is_file() else None, "iterations": rows}
 
 
+def time_table(record: dict) -> str:
+    """A markdown table of where each iteration's wall-clock went (time_split), one row an iteration."""
+    lines = ["| iteration | env steps | wall s | sampling s | updates s | evaluation s (in parallel) | training_step calls |",
+             "|---|---|---|---|---|---|---|"]
+    for row in record["iterations"]:
+        t = row["time"]
+        lines.append(f"| {row['iteration']} | {int(row['env_steps']):,} | {t['iteration_s']:.0f} | {t['sampling_s_estimate']:.0f} "
+                     f"| {t['updates_s_estimate']:.0f} | {t['evaluation_s'] or 0:.0f} | {t['training_step_calls']:,} |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("trial_dir")
     parser.add_argument("--out", required=True)
+    parser.add_argument("--table", help="also write time_table's markdown here")
     args = parser.parse_args()
     record = curve(Path(args.trial_dir))
     Path(args.out).write_text(json.dumps(record, indent=1))
+    if args.table:
+        Path(args.table).write_text(time_table(record) + "\n")
     for row in record["iterations"]:
         value = next(v for k, v in row.items() if k.startswith("eval_") and k.endswith("_mean"))
         print(f"it {row['iteration']:>3} {row['env_steps']:>9} steps {row['time_total_s']:>7.0f} s  eval {value}")

@@ -292,6 +292,15 @@ def test_a_run_that_has_not_reached_a_mark_is_left_out_of_its_cell():
     assert cells[3] == "0.400 [0.400, 0.400] (n=1)" and cells[4] == "0.250 [0.250, 0.250] (n=1)"  # at 400 and over the last 10 only the finished one
 
 
+def test_a_report_of_runs_short_of_every_mark_is_written(sweep, tmp_path):
+    """Runs still going (every mark beyond their end): the tables say so, the figures are still drawn."""
+    out = tmp_path / "early"
+    report(str(sweep), "--out", str(out), "--marks", "100000000,200000000", cwd=tmp_path)
+    rows = table_rows((out / "summary.md").read_text())
+    assert rows and all(cells[1:] == ["—", "—", "—"] for cells in rows.values()), rows
+    assert (out / "performance_profiles.png").stat().st_size > 0
+
+
 def test_report_without_rliable_names_the_report_extra(tmp_path):
     """rliable is the `report` extra: without it `rllib report` exits 2 with one line saying what to install."""
     shadow = tmp_path / "no_rliable"

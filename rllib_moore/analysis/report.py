@@ -366,6 +366,11 @@ def plot_profiles(parts: list[TaskSetResults], stats: list[TaskSetStatistics], b
     colors = method_colors(method for part in parts for method in part.methods)
     fig, axes = new_figure(len(parts), width=6.0, height=4.2)
     for ax, part, stat in zip(axes, parts, stats):
+        ax.set_title(part.env)
+        if not stat.profile_scores:  # runs still going: none has reached the last mark
+            ax.text(0.5, 0.5, f"no run has reached {steps_label(part.marks[-1])} env steps yet", ha="center",
+                    va="center", transform=ax.transAxes)
+            continue
         taus, profiles, cis = bootstrap.performance_profiles(stat.profile_scores)
         names = {m: f"{m} (n={len(s)})" for m, s in stat.profile_scores.items()}
         plot_utils.plot_performance_profiles(
@@ -373,7 +378,6 @@ def plot_profiles(parts: list[TaskSetResults], stats: list[TaskSetStatistics], b
             ax=ax, colors={names[m]: colors[m] for m in names},
             xlabel=f"{part.metric.rpartition('/')[2]} τ (last {LAST_EVALUATIONS} mean)",
             ylabel="fraction of seed-task scores > τ", labelsize="medium", ticklabelsize="small")
-        ax.set_title(part.env)
         ax.legend(fontsize="small")
     fig.savefig(path, dpi=100)
 
