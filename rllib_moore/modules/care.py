@@ -16,18 +16,13 @@ mix is MOORE's (the same squashing of the representation for every mixing method
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import torch
 from torch import nn
 
-from rllib_moore.modules.config import NetworkConfig
+from rllib_moore.modules.config import NetworkConfig, NetworkSpec
 from rllib_moore.modules.experts import build_experts
 from rllib_moore.modules.heads import MultiHead, SingleHead, xavier_init_heads_
 from rllib_moore.modules.task_context import TaskContext, check_no_task_id_input
-
-if TYPE_CHECKING:
-    from rllib_moore.modules.methods import NetworkSpec
 
 
 class CareNetwork(nn.Module):
@@ -55,7 +50,7 @@ class CareNetwork(nn.Module):
         return torch.softmax(self.attention(z), dim=-1)
 
 
-def build_care(spec: "NetworkSpec", cfg: NetworkConfig) -> CareNetwork:
+def build_care(spec: NetworkSpec, cfg: NetworkConfig) -> CareNetwork:
     """CARE over num_experts of the paper's experts of the input (modules/experts.py)."""
     check_no_task_id_input(cfg)
     return CareNetwork(build_experts(spec.input_shape, cfg.k, cfg.expert_hidden), spec.num_tasks, spec.out_dim, cfg)

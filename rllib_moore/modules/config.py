@@ -19,6 +19,15 @@ logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
+class NetworkSpec:
+    """What one network computes from what: input [B, *input_shape] and task_id [B] -> [B, out_dim]."""
+
+    input_shape: tuple[int, ...]  # a task observation [C, H, W] or [in] (an SAC critic's: state and action, [in])
+    num_tasks: int
+    out_dim: int
+
+
+@dataclass(frozen=True)
 class NetworkConfig:
     """What the YAML's `config.model_config` sets for the actor and the critic alike."""
 

@@ -14,18 +14,13 @@ network is exactly the unmodulated single expert (gamma = 1, beta = 0).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import torch
 from torch import nn
 
-from rllib_moore.modules.config import NetworkConfig
+from rllib_moore.modules.config import NetworkConfig, NetworkSpec
 from rllib_moore.modules.experts import ConvExperts, representation_size
 from rllib_moore.modules.heads import MultiHead, SingleHead, xavier_init_heads_
 from rllib_moore.modules.task_context import TaskContext, check_no_task_id_input
-
-if TYPE_CHECKING:
-    from rllib_moore.modules.methods import NetworkSpec
 
 
 def build_trunk(input_shape: tuple[int, ...], hidden: tuple[int, ...]) -> nn.Sequential:
@@ -92,7 +87,7 @@ class FilmNetwork(nn.Module):
         return h.flatten(1)  # [B, d]
 
 
-def build_film(spec: "NetworkSpec", cfg: NetworkConfig) -> FilmNetwork:
+def build_film(spec: NetworkSpec, cfg: NetworkConfig) -> FilmNetwork:
     """FiLM on the single expert's layers for this input (num_experts is not used)."""
     check_no_task_id_input(cfg)
     trunk = build_trunk(spec.input_shape, cfg.expert_hidden)

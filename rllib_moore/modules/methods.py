@@ -11,28 +11,18 @@ part (modules/transfer.py's TRANSFERRED: a new method adds its line there to be 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Callable
 
 from torch import nn
 
 from rllib_moore.modules.care import build_care
-from rllib_moore.modules.config import NetworkConfig
+from rllib_moore.modules.config import NetworkConfig, NetworkSpec
 from rllib_moore.modules.experts import build_experts
 from rllib_moore.modules.fast_paths import build_network
 from rllib_moore.modules.film import build_film
 from rllib_moore.modules.paco import build_paco
 from rllib_moore.modules.soft_modules import build_soft_modules
 from rllib_moore.rules import SettingError
-
-
-@dataclass(frozen=True)
-class NetworkSpec:
-    """What one network computes from what: input [B, *input_shape] and task_id [B] -> [B, out_dim]."""
-
-    input_shape: tuple[int, ...]  # a task observation [C, H, W] or [in] (an SAC critic's: state and action, [in])
-    num_tasks: int
-    out_dim: int
 
 
 MethodBuilder = Callable[[NetworkSpec, NetworkConfig], nn.Module]

@@ -22,7 +22,7 @@ import torch
 from torch import nn
 from torch.func import functional_call
 
-from rllib_moore.modules.config import NetworkConfig
+from rllib_moore.modules.config import NetworkConfig, NetworkSpec
 from rllib_moore.modules.heads import _mlp
 from rllib_moore.modules.soft_modules import CNNEmbedding
 
@@ -109,6 +109,6 @@ class PaCoNetwork(nn.Module):
         fresh = torch.where(diverged.all(), redrawn, mix @ w)  # [T, K]
         w.copy_(torch.where(diverged[:, None], fresh, w))
 
-def build_paco(spec, cfg: NetworkConfig) -> nn.Module:
-    """PaCo for spec (modules/methods.py's NetworkSpec)."""
+def build_paco(spec: NetworkSpec, cfg: NetworkConfig) -> nn.Module:
+    """PaCo for spec."""
     return PaCoNetwork(spec.input_shape, spec.num_tasks, spec.out_dim, cfg)

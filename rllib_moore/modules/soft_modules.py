@@ -19,7 +19,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from rllib_moore.modules.config import NetworkConfig
+from rllib_moore.modules.config import NetworkConfig, NetworkSpec
 from rllib_moore.modules.experts import ConvExperts
 from rllib_moore.modules.heads import MultiHead, SingleHead, xavier_init_heads_
 
@@ -123,7 +123,7 @@ class SoftModulesNetwork(nn.Module):
         return self.head(v, task_id)  # [B, out_dim]
 
 
-def build_soft_modules(spec, cfg: NetworkConfig) -> nn.Module:
-    """Soft-Modules for spec (modules/methods.py's NetworkSpec): the MLP f(s) of a vector input,
+def build_soft_modules(spec: NetworkSpec, cfg: NetworkConfig) -> nn.Module:
+    """Soft-Modules for spec: the MLP f(s) of a vector input,
     the CNN's of an image."""
     return SoftModulesNetwork(spec.input_shape, spec.num_tasks, spec.out_dim, cfg)
