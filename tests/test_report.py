@@ -254,9 +254,9 @@ def test_transfer_sweep_report_keeps_transfer_and_scratch_apart(transfer_sweep):
     report(str(transfer_sweep), "--out", str(transfer_sweep / "report"), cwd=transfer_sweep)
     summary = (transfer_sweep / "report" / "summary.md").read_text()
     novel = summary.split("## minigrid/MT5-novel")[1]
-    assert {m: cells[0] for m, cells in table_rows(novel).items()} == {"moore/multi": "2", "moore/multi+transfer(mt3-base)": "2"}
-    assert list(table_rows(novel, "| P(X > Y) |")) == ["moore/multi > moore/multi+transfer(mt3-base)"]
-    assert "- minigrid/MT5-novel moore/multi+transfer(mt3-base): 2 seed(s): " in summary
+    assert {m: cells[0] for m, cells in table_rows(novel).items()} == {"moore/multi": "2", "moore/multi+transfer(mt3-comparison)": "2"}
+    assert list(table_rows(novel, "| P(X > Y) |")) == ["moore/multi > moore/multi+transfer(mt3-comparison)"]
+    assert "- minigrid/MT5-novel moore/multi+transfer(mt3-comparison): 2 seed(s): " in summary
     assert list(table_rows(summary.split("## minigrid/MT3")[1])) == ["moore/multi"]
 
 

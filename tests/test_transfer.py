@@ -119,8 +119,8 @@ def test_each_transfer_trial_of_the_sweep_loads_the_base_trial_of_its_seed(trans
     for params in transferred:
         config = json.loads(params.read_text())
         source = config["model_config"]["transfer_from"]
-        base_trial = source.split("/mt3-base/")[1].split("/")[0]
-        base_params = json.loads((transfer_sweep / "mt3-base" / base_trial / "params.json").read_text())
+        base_trial = source.split("/mt3-comparison/")[1].split("/")[0]
+        base_params = json.loads((transfer_sweep / "mt3-comparison" / base_trial / "params.json").read_text())
         assert (base_params["seed"], base_params["model_config"]["method"]) == (config["seed"], "moore")
         assert json.loads((params.parent / "result.json").read_text().splitlines()[-1])["training_iteration"] == 1
 

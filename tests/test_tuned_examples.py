@@ -37,11 +37,11 @@ def test_sweeps_have_the_papers_seeds_and_methods():
 
 def test_transfer_sweep_references_its_base_experiment():
     experiments = load_experiments(str(ROOT / "tuned_examples/sweeps/minigrid_transfer_mt3_mt5.yaml"))
-    assert list(experiments) == ["mt3-base", "mt5-transfer", "mt5-scratch"]
+    assert list(experiments) == ["mt3-comparison", "mt5-transfer", "mt5-scratch"]
     transfer = experiments["mt5-transfer"]
     assert transfer["env"] == "minigrid/MT5-novel"
-    assert transfer["config"]["model_config"]["transfer_from"] == {"experiment": "mt3-base"}
-    assert experiments["mt3-base"]["checkpoint_config"]["checkpoint_at_end"] is True
+    assert transfer["config"]["model_config"]["transfer_from"] == {"experiment": "mt3-comparison"}
+    assert experiments["mt3-comparison"]["checkpoint_config"]["checkpoint_at_end"] is True
 
 
 def test_num_seeds_and_config_override_every_experiment():
@@ -53,7 +53,7 @@ def test_num_seeds_and_config_override_every_experiment():
         assert config["model_config"]["num_experts"] == 3 and "heads" in config["model_config"]  # merged, not replaced
 
 
-@pytest.mark.parametrize("scenario, k", [("mt5", 3), ("mt7", 4)])
+@pytest.mark.parametrize("scenario, k", [("mt3", 2), ("mt5", 3), ("mt7", 4)])
 def test_issue_21_comparisons_are_moore_moe_mtppo_multi_head_seeds_0_to_4(scenario, k):
     experiments = load_experiments(str(ROOT / f"tuned_examples/sweeps/minigrid_{scenario}_comparison.yaml"))
     assert list(experiments) == [f"{scenario}-comparison"]
@@ -67,7 +67,7 @@ def test_issue_21_comparisons_are_moore_moe_mtppo_multi_head_seeds_0_to_4(scenar
 
 
 @pytest.mark.parametrize("base, novel, k, base_experiment, base_methods", [
-    ("mt3", "mt5", 2, "mt3-base", ("moore", "moe")),
+    ("mt3", "mt5", 2, "mt3-comparison", ("moore", "moe", "single_expert")),
     ("mt5", "mt7", 3, "mt5-comparison", ("moore", "moe", "single_expert"))])
 def test_issue_21_transfer_sweeps_with_five_seeds(base, novel, k, base_experiment, base_methods):
     path = str(ROOT / f"tuned_examples/sweeps/minigrid_transfer_{base}_{novel}.yaml")
@@ -85,11 +85,12 @@ def test_issue_21_transfer_sweeps_with_five_seeds(base, novel, k, base_experimen
         assert spec["checkpoint_config"]["checkpoint_at_end"] is True and spec["stop"] == {"training_iteration": 100}
 
 
-def test_the_mt5_to_mt7_transfer_sweep_starts_with_the_mt5_comparison_itself():
-    """Its base experiment is minigrid_mt5_comparison.yaml's, so one run gives both (at 5 seeds: the same trials)."""
-    comparison = load_experiments(str(ROOT / "tuned_examples/sweeps/minigrid_mt5_comparison.yaml"))
-    transfer = load_experiments(str(ROOT / "tuned_examples/sweeps/minigrid_transfer_mt5_mt7.yaml"), Overrides(num_seeds=5))
-    assert transfer["mt5-comparison"] == comparison["mt5-comparison"]
+@pytest.mark.parametrize("base, novel", [("mt3", "mt5"), ("mt5", "mt7")])
+def test_each_transfer_sweep_starts_with_its_base_tasks_comparison_itself(base, novel):
+    """Its base experiment is minigrid_<base>_comparison.yaml's, so one run gives both (at 5 seeds: the same trials)."""
+    comparison = load_experiments(str(ROOT / f"tuned_examples/sweeps/minigrid_{base}_comparison.yaml"))
+    transfer = load_experiments(str(ROOT / f"tuned_examples/sweeps/minigrid_transfer_{base}_{novel}.yaml"), Overrides(num_seeds=5))
+    assert transfer[f"{base}-comparison"] == comparison[f"{base}-comparison"]
 
 
 def test_issue_20_new_methods_on_mt3_three_seeds_each_build():

@@ -1,6 +1,9 @@
 # The paper's transfer setting MT3 -> MT5, multi-head, k = 2, 30 seeds; the experiments run in
 # this order:
-# 1. mt3-base: MOORE and MOE on the base tasks (MT3), checkpointed at the end;
+# 1. mt3-comparison: MOORE, MOE and MTPPO (one expert) on the base tasks (MT3), checkpointed at
+#    the end: minigrid_mt3_comparison.yaml's experiment (a test keeps the two the same), so one run
+#    of this file gives the MT3 comparison and the base runs of the transfer (MTPPO has no experts
+#    to transfer; its trials are there for the comparison);
 # 2. mt5-transfer: Transfer-MOORE / Transfer-MOE on the novel tasks (minigrid/MT5-novel): each
 #    trial loads the experts (actor and critic) of the base trial with the same seed and method,
 #    frozen, with a fresh task encoder and new heads;
@@ -8,11 +11,12 @@
 # Cut it down with --num-seeds N and --max-concurrent-trials N. Issue 21's run is seeds 0-4, one
 # trial at a time (fp32, MTPPO's default), the base checkpoints outside the repository:
 #   rllib train file tuned_examples/sweeps/minigrid_transfer_mt3_mt5.yaml --num-seeds 5 \
-#     --max-concurrent-trials 1 --storage-path /work/results/transfer_mt3_mt5   (then --resume)
-# `rllib report /work/results/transfer_mt3_mt5` reads all three experiments: the novel tasks'
-# methods are moore/multi+transfer(mt3-base) and moe/multi+transfer(mt3-base) (Transfer-MOORE,
-# Transfer-MOE) against moore/multi and moe/multi from scratch.
-mt3-base:
+#     --max-concurrent-trials 1 --storage-path STORAGE   (then the same with --resume)
+# `rllib report STORAGE/mt3-comparison` is the MT3 comparison; `rllib report STORAGE` reads all
+# three experiments: the novel tasks' methods are moore/multi+transfer(mt3-comparison) and
+# moe/multi+transfer(mt3-comparison) (Transfer-MOORE, Transfer-MOE) against moore/multi and
+# moe/multi from scratch.
+mt3-comparison:
   run: MTPPO
   env: minigrid/MT3
   stop:
@@ -25,7 +29,7 @@ mt3-base:
         23, 24, 25, 26, 27, 28, 29]
     model_config:
       method:
-        grid_search: [moore, moe]
+        grid_search: [moore, moe, single_expert]
       num_experts: 2
       heads: multi
     evaluation_num_env_runners: 1
@@ -49,7 +53,7 @@ mt5-transfer:
       num_experts: 2
       heads: multi
       transfer_from:
-        experiment: mt3-base
+        experiment: mt3-comparison
     evaluation_num_env_runners: 1
     evaluation_parallel_to_training: true
     restart_failed_env_runners: true
