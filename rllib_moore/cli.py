@@ -177,7 +177,8 @@ def check_resumed_as_started(exp_dir: Path, name: str, now: dict) -> None:
     if not record.is_file():
         return
     then = json.loads(record.read_text())
-    difference = _first_difference({k: then[k] for k in now if k in then}, {k: now[k] for k in now if k in then})
+    shared = [key for key in now if key in then]  # a record of an older version may lack a key
+    difference = _first_difference({k: then[k] for k in shared}, {k: now[k] for k in shared})
     if difference:
         where, was, given = difference
         raise UsageError(

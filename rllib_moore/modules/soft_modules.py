@@ -124,6 +124,5 @@ class SoftModulesNetwork(nn.Module):
 
 
 def build_soft_modules(spec: NetworkSpec, cfg: NetworkConfig) -> nn.Module:
-    """Soft-Modules for spec: the MLP f(s) of a vector input,
-    the CNN's of an image."""
+    """Soft-Modules for spec: the MLP f(s) of a vector input, the CNN's of an image."""
     return SoftModulesNetwork(spec.input_shape, spec.num_tasks, spec.out_dim, cfg)
