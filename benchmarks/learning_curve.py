@@ -11,17 +11,29 @@ import argparse
 import json
 from pathlib import Path
 
+from ray.rllib.utils.metrics import ENV_RUNNER_SAMPLING_TIMER, LEARNER_UPDATE_TIMER
+
+from rllib_moore.algorithms.mtsac import ITERATION_TOTAL
+
 
 def time_split(result: dict) -> dict:
-    """An iteration's wall-clock split, in seconds. RLlib's timers are means per call (EMA), so
-    sampling and updates are estimated as mean x training_step calls (MTSAC: one sample call and
-    one learner update per training_step); evaluation in parallel to training overlaps the rest."""
+    """An iteration's wall-clock split, in seconds: sampling and updates are the exact sums over the
+    iteration where the run logs them (MTSAC's `<timer>_iteration_s`), else estimated as RLlib's
+    per-call EMA x training_step calls (MTSAC: one sample call and one learner update each), which
+    misjudges an iteration whose speed changes. Evaluation (RLlib's EMA over iterations) runs in
+    parallel to training and overlaps the rest."""
     timers = result.get("timers") or {}
     calls = result.get("num_training_step_calls_per_iteration") or 0
+    exact = f"{ENV_RUNNER_SAMPLING_TIMER}{ITERATION_TOTAL}" in timers
+
+    def seconds(timer: str) -> float:
+        return timers[timer + ITERATION_TOTAL] if exact else timers.get(timer, 0.0) * calls
+
     return {
         "iteration_s": result.get("time_this_iter_s"),
-        "sampling_s_estimate": timers.get("env_runner_sampling_timer", 0.0) * calls,
-        "updates_s_estimate": timers.get("learner_update_timer", 0.0) * calls,
+        "sampling_s": seconds(ENV_RUNNER_SAMPLING_TIMER),
+        "updates_s": seconds(LEARNER_UPDATE_TIMER),
+        "split": "exact" if exact else "estimate",
         "evaluation_s": timers.get("evaluation_iteration"),
         "training_step_calls": calls,
     }
@@ -53,12 +65,12 @@ def curve(trial_dir: Path) -> dict:
 
 def time_table(record: dict) -> str:
     """A markdown table of where each iteration's wall-clock went (time_split), one row an iteration."""
-    lines = ["| iteration | env steps | wall s | sampling s | updates s | evaluation s (in parallel) | training_step calls |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| iteration | env steps | wall s | sampling s | updates s | split | evaluation s (in parallel) | training_step calls |",
+             "|---|---|---|---|---|---|---|---|"]
     for row in record["iterations"]:
         t = row["time"]
-        lines.append(f"| {row['iteration']} | {int(row['env_steps']):,} | {t['iteration_s']:.0f} | {t['sampling_s_estimate']:.0f} "
-                     f"| {t['updates_s_estimate']:.0f} | {t['evaluation_s'] or 0:.0f} | {t['training_step_calls']:,} |")
+        lines.append(f"| {row['iteration']} | {int(row['env_steps']):,} | {t['iteration_s']:.0f} | {t['sampling_s']:.0f} "
+                     f"| {t['updates_s']:.0f} | {t['split']} | {t['evaluation_s'] or 0:.0f} | {t['training_step_calls']:,} |")
     return "\n".join(lines)
 
 

@@ -183,6 +183,37 @@ def test_one_update_per_vector_step_after_learning_starts():
         algo.stop()
 
 
+def test_timers_sum_each_iteration_exactly():
+    """Beside RLlib's per-call EMA timers, MTSAC logs each timer's sum over the iteration, and
+    benchmarks/learning_curve.py's split reads them (no EMA x calls estimate)."""
+    import importlib.util
+
+    from ray.rllib.utils.metrics import ENV_RUNNER_SAMPLING_TIMER, LEARNER_UPDATE_TIMER, REPLAY_BUFFER_SAMPLE_TIMER
+
+    from console import ROOT
+    from rllib_moore.algorithms.mtsac import ITERATION_TOTAL
+
+    spec = importlib.util.spec_from_file_location("learning_curve", ROOT / "benchmarks" / "learning_curve.py")
+    learning_curve = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(learning_curve)
+    algo = small_config(learning_starts_per_task=1, actor_warmup_per_task=1).env_runners(
+        num_env_runners=0).evaluation(evaluation_interval=None).build_algo()
+    try:
+        for _ in range(3):
+            result = algo.train()
+            timers = result["timers"]
+            totals = {t: timers[t + ITERATION_TOTAL] for t in (ENV_RUNNER_SAMPLING_TIMER, LEARNER_UPDATE_TIMER,
+                                                               REPLAY_BUFFER_SAMPLE_TIMER)}
+            assert all(v > 0 for v in totals.values()), totals
+            # This iteration's time only: a running sum would outgrow the iteration from the second on.
+            assert sum(totals.values()) <= result["time_this_iter_s"], (totals, result["time_this_iter_s"])
+            assert sum(totals.values()) >= 0.5 * result["time_this_iter_s"], (totals, result["time_this_iter_s"])
+            split = learning_curve.time_split(result)
+            assert split["split"] == "exact" and split["updates_s"] == totals[LEARNER_UPDATE_TIMER]
+    finally:
+        algo.stop()
+
+
 def test_unbalanced_env_counts_are_an_error():
     with pytest.raises(ValueError, match="multiple of 10"):
         small_config().env_runners(num_envs_per_env_runner=15).validate()

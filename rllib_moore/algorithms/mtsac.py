@@ -18,7 +18,8 @@ What differs from RLlib's SAC, and why (the authors' settings: docs/authors_sett
 from __future__ import annotations
 
 import os
-from typing import Any
+from contextlib import contextmanager
+from typing import Any, Iterator
 
 import torch
 from ray.rllib.algorithms.sac import SAC, SACConfig
@@ -40,6 +41,7 @@ from ray.rllib.utils.metrics import (
     SYNCH_WORKER_WEIGHTS_TIMER,
     TIMERS,
 )
+from ray.rllib.utils.metrics.metrics_logger import MetricsLogger
 
 from rllib_moore.algorithms.checks import check_config
 from rllib_moore.algorithms.common import MultiTaskConfigMixin, balance_envs, register_env_of, set_multitask_defaults
@@ -60,6 +62,10 @@ TRANSITIONS_PER_TASK = "replay_transitions_per_task"  # result key: transitions 
 # minibatch of one update call is on the same side of actor_warmup_per_task).
 FIRST_UPDATE_TRANSITIONS = "transitions_per_task_at_first_update"
 WARMING_UP_OPTIMIZERS = ("actor", "alpha")  # skipped while the transitions per task <= actor_warmup_per_task
+# results["timers"][<RLlib timer> + ITERATION_TOTAL]: the timer's exact sum over the iteration, in
+# seconds. RLlib's own timer is an EMA of one call's duration, and EMA x calls misjudges an iteration
+# whose speed changes (shared cores: an MT10 iteration's updates by about 20%).
+ITERATION_TOTAL = "_iteration_s"
 
 
 class MTSACConfig(MultiTaskConfigMixin, SACConfig):
@@ -257,6 +263,16 @@ def update_segments(first: int, last: int, actor_warmup: int) -> list[tuple[int,
     return [(start, end - start) for start, end in ((first, split), (split, last + 1)) if end > start]
 
 
+@contextmanager
+def timed(metrics: MetricsLogger, timer: str) -> Iterator[None]:
+    """RLlib's timer `timer` (EMA of a call) and its sum over the iteration (`timer` + ITERATION_TOTAL)."""
+    with (
+        metrics.log_time((TIMERS, timer)),
+        metrics.log_time((TIMERS, timer + ITERATION_TOTAL), reduce="sum", clear_on_reduce=True),
+    ):
+        yield
+
+
 class MTSAC(ResumableRun, EvaluatedWeightsSteps, SAC):
     """SAC with a task-balanced replay in the driver and one update per vector step."""
 
@@ -280,13 +296,13 @@ class MTSAC(ResumableRun, EvaluatedWeightsSteps, SAC):
     @override(SAC)
     def training_step(self) -> None:
         cfg = self.config
-        with self.metrics.log_time((TIMERS, ENV_RUNNER_SAMPLING_TIMER)):
+        with timed(self.metrics, ENV_RUNNER_SAMPLING_TIMER):
             episodes, env_runner_results = synchronous_parallel_sample(
                 worker_set=self.env_runner_group, concat=True, sample_timeout_s=cfg.sample_timeout_s,
                 _uses_new_env_runners=True, _return_metrics=True,
             )
         self.metrics.aggregate(env_runner_results, key=ENV_RUNNER_RESULTS)
-        with self.metrics.log_time((TIMERS, REPLAY_BUFFER_ADD_DATA_TIMER)):
+        with timed(self.metrics, REPLAY_BUFFER_ADD_DATA_TIMER):
             added = self.replay.add_episodes(episodes)
         # One update per vector step taken after every task's buffer held learning_starts_per_task.
         before, self._steps_per_task = self._steps_per_task, self._steps_per_task + added // self.replay.num_tasks
@@ -296,7 +312,7 @@ class MTSAC(ResumableRun, EvaluatedWeightsSteps, SAC):
             self._update(start, n_updates)
         if self._steps_per_task < first:
             return
-        with self.metrics.log_time((TIMERS, SYNCH_WORKER_WEIGHTS_TIMER)):
+        with timed(self.metrics, SYNCH_WORKER_WEIGHTS_TIMER):
             self.env_runner_group.sync_weights(
                 from_worker_or_learner_group=self.learner_group, policies=[DEFAULT_MODULE_ID],
                 inference_only=True,
@@ -309,12 +325,12 @@ class MTSAC(ResumableRun, EvaluatedWeightsSteps, SAC):
         # (equal shares), which is the gradient of the whole task-balanced batch.
         learners = max(1, cfg.num_learners)
         per_task = cfg.batch_size_per_task // learners
-        with self.metrics.log_time((TIMERS, REPLAY_BUFFER_SAMPLE_TIMER)):
+        with timed(self.metrics, REPLAY_BUFFER_SAMPLE_TIMER):
             batches = [
                 MultiAgentBatch({DEFAULT_MODULE_ID: SampleBatch(b)}, env_steps=len(b[TASK_ID]))
                 for b in (self.replay.sample(per_task, num_batches=n_updates) for _ in range(learners))
             ]
-        with self.metrics.log_time((TIMERS, LEARNER_UPDATE_TIMER)):
+        with timed(self.metrics, LEARNER_UPDATE_TIMER):
             learner_results = self.learner_group.update(
                 **({"batch": batches[0]} if learners == 1 else {"batches": batches}),
                 minibatch_size=per_task * self.replay.num_tasks, num_epochs=1, shuffle_batch_per_epoch=False,
