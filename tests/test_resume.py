@@ -118,6 +118,28 @@ def test_replay_file_is_atomic_loads_weights_only_and_a_cut_file_fails_clearly(t
         load_replay_file(str(file))
 
 
+def test_replay_file_of_the_older_numpy_format_restores(tmp_path):
+    """Checkpoints written before the replay state became tensors hold numpy arrays (the generator
+    state a uint8 one): load_replay_file takes them through torch's allow-list of numpy types."""
+    replay = TaskBalancedReplay(2, 50, obs_dim=3, act_dim=1, seed=0)
+    n = 30
+    replay.add(np.repeat([0, 1], n), obs=np.random.rand(2 * n, 3), actions=np.random.rand(2 * n, 1),
+               rewards=np.random.rand(2 * n), new_obs=np.random.rand(2 * n, 3), terminateds=np.zeros(2 * n))
+    state = replay.get_state()
+    older = {"size": state["size"].numpy(), "next_index": state["next_index"].numpy(),
+             "generator": state["generator"].numpy(),  # uint8
+             "storage": {c: v.numpy() for c, v in state["storage"].items()}}
+    file = tmp_path / REPLAY_STATE_FILE
+    torch.save({"replay": older, "steps_per_task": n}, file)
+    loaded = load_replay_file(str(file))
+    restored = TaskBalancedReplay(2, 50, obs_dim=3, act_dim=1, seed=1)
+    restored.set_state(loaded["replay"])
+    ours, theirs = replay.sample(5, num_batches=2), restored.sample(5, num_batches=2)
+    for key, value in ours.items():
+        assert torch.equal(value, theirs[key]), key
+    assert loaded["steps_per_task"] == n
+
+
 # ---------------------------------------------------------------------------------------
 # Python API: N straight against N/2 + save_to_path + Algorithm.from_checkpoint + N/2.
 

@@ -389,8 +389,9 @@ def load_replay_file(file: str) -> dict:
 
     import numpy as np
 
-    numpy_types = [np._core.multiarray._reconstruct, np.ndarray, np.dtype, type(np.dtype(np.float32)),
-                   type(np.dtype(np.int64)), type(np.dtype(np.uint32))]
+    # Arrays and every dtype class (the generator's state is uint8, the columns float32, ...).
+    numpy_types = [np._core.multiarray._reconstruct, np.ndarray, np.dtype,
+                   *(getattr(np.dtypes, name) for name in np.dtypes.__all__)]
     try:
         try:
             return torch.load(file, weights_only=True)
