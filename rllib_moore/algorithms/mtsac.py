@@ -399,4 +399,7 @@ def load_replay_file(file: str) -> dict:
             with torch.serialization.safe_globals(numpy_types):
                 return torch.load(file, weights_only=True)
     except (pickle.UnpicklingError, EOFError, RuntimeError, OSError) as error:
-        raise ValueError(f"{file} is not a complete replay file ({error}); restore the trial's previous checkpoint") from error
+        raise ValueError(
+            f"{file} is not a complete replay file that this version reads ({error}): if it was cut short, "
+            "restore the trial's previous checkpoint; if another rllib-moore version wrote it, resume with that one"
+        ) from error
