@@ -95,21 +95,32 @@ def test_metaworld_env_is_not_saved_mid_episode_but_exactly_between_episodes():
         assert np.array_equal(o1, o2) and r1 == r2
 
 
-def test_replay_file_is_atomic_loads_weights_only_and_a_cut_file_fails_clearly(tmp_path):
+def _filled_replay(n: int) -> TaskBalancedReplay:
+    """A 2-task replay (capacity 50) holding n random transitions of each task."""
     replay = TaskBalancedReplay(2, 50, obs_dim=3, act_dim=1, seed=0)
-    n = 30
     replay.add(np.repeat([0, 1], n), obs=np.random.rand(2 * n, 3), actions=np.random.rand(2 * n, 1),
                rewards=np.random.rand(2 * n), new_obs=np.random.rand(2 * n, 3), terminateds=np.zeros(2 * n))
+    return replay
+
+
+def _assert_restores_to_the_same_draws(replay: TaskBalancedReplay, state: dict) -> None:
+    """A fresh replay given `state` draws the same samples as `replay` from here on."""
+    restored = TaskBalancedReplay(2, 50, obs_dim=3, act_dim=1, seed=1)
+    restored.set_state(state)
+    ours, theirs = replay.sample(5, num_batches=2), restored.sample(5, num_batches=2)
+    for key, value in ours.items():
+        assert torch.equal(value, theirs[key]), key
+
+
+def test_replay_file_is_atomic_loads_weights_only_and_a_cut_file_fails_clearly(tmp_path):
+    n = 30
+    replay = _filled_replay(n)
     replay.sample(4)  # the generator moves on
     file = tmp_path / REPLAY_STATE_FILE
     save_atomically({"replay": replay.get_state(), "steps_per_task": n}, str(file))
     assert sorted(p.name for p in tmp_path.iterdir()) == [REPLAY_STATE_FILE]  # no temporary file left
     state = torch.load(file, weights_only=True)  # tensors and plain containers only
-    restored = TaskBalancedReplay(2, 50, obs_dim=3, act_dim=1, seed=1)
-    restored.set_state(state["replay"])
-    ours, theirs = replay.sample(5, num_batches=2), restored.sample(5, num_batches=2)
-    for key, value in ours.items():
-        assert torch.equal(value, theirs[key]), key
+    _assert_restores_to_the_same_draws(replay, state["replay"])
     with pytest.raises(ValueError, match="capacity"):
         TaskBalancedReplay(2, 20, obs_dim=3, act_dim=1).set_state(state["replay"])
 
@@ -121,10 +132,8 @@ def test_replay_file_is_atomic_loads_weights_only_and_a_cut_file_fails_clearly(t
 def test_replay_file_of_the_older_numpy_format_restores(tmp_path):
     """Checkpoints written before the replay state became tensors hold numpy arrays (the generator
     state a uint8 one): load_replay_file takes them through torch's allow-list of numpy types."""
-    replay = TaskBalancedReplay(2, 50, obs_dim=3, act_dim=1, seed=0)
     n = 30
-    replay.add(np.repeat([0, 1], n), obs=np.random.rand(2 * n, 3), actions=np.random.rand(2 * n, 1),
-               rewards=np.random.rand(2 * n), new_obs=np.random.rand(2 * n, 3), terminateds=np.zeros(2 * n))
+    replay = _filled_replay(n)
     state = replay.get_state()
     older = {"size": state["size"].numpy(), "next_index": state["next_index"].numpy(),
              "generator": state["generator"].numpy(),  # uint8
@@ -132,11 +141,7 @@ def test_replay_file_of_the_older_numpy_format_restores(tmp_path):
     file = tmp_path / REPLAY_STATE_FILE
     torch.save({"replay": older, "steps_per_task": n}, file)
     loaded = load_replay_file(str(file))
-    restored = TaskBalancedReplay(2, 50, obs_dim=3, act_dim=1, seed=1)
-    restored.set_state(loaded["replay"])
-    ours, theirs = replay.sample(5, num_batches=2), restored.sample(5, num_batches=2)
-    for key, value in ours.items():
-        assert torch.equal(value, theirs[key]), key
+    _assert_restores_to_the_same_draws(replay, loaded["replay"])
     assert loaded["steps_per_task"] == n
 
 
