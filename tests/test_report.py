@@ -11,11 +11,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from scipy import stats
 from console import RLLIB, rllib
 
 from rllib_moore.analysis.report import common_grid
 from rllib_moore.analysis.statistics import Bootstrap
+from rllib_moore.provenance import git_commit
 
 SWEEP = """\
 sweep:
@@ -124,6 +126,11 @@ def test_report_writes_curves_and_summary(sweep):
     assert "| method | seeds | 77 | 154 | 230 | 307 | 384 | last 10 |" in summary
     aggregates = json.loads((sweep / "report" / "aggregates.json").read_text())
     assert aggregates["bootstrap_reps"] == 100 and aggregates["rliable"] == "1.2.0"
+    # the code and packages every trial ran with: this checkout's commit and torch, all four trials
+    [(version, seeds)] = aggregates["code_and_packages"].items()
+    assert version.startswith(git_commit()["commit"][:7]) and f"torch {torch.__version__}" in version
+    assert seeds == {"minigrid/MT3 moe/multi": [0, 1], "minigrid/MT3 moore/multi": [0, 1]}
+    assert f"- {version}: minigrid/MT3 moe/multi seed(s) 0, 1; minigrid/MT3 moore/multi seed(s) 0, 1" in summary
 
 
 def test_tables_are_rliables_aggregates_of_result_json(sweep, moore_report):
@@ -290,6 +297,24 @@ def test_a_run_that_has_not_reached_a_mark_is_left_out_of_its_cell():
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert cells[:2] == ["moore/multi", "2"] and interval(cells[2])[0] == pytest.approx(0.3)  # at 200 both runs count
     assert cells[3] == "0.400 [0.400, 0.400] (n=1)" and cells[4] == "0.250 [0.250, 0.250] (n=1)"  # at 400 and over the last 10 only the finished one
+
+
+def test_code_versions_list_every_start_of_every_trial():
+    from rllib_moore.analysis.report import TaskSetResults, code_versions
+    from rllib_moore.analysis.results import Trial
+
+    def start(commit: str, dirty: bool = False, torch_version: str = "2.13.0+cpu") -> dict:
+        return {"git": {"commit": commit * 40, "dirty": dirty}, "packages": {"torch": torch_version, "metaworld": None},
+                "python": "3.11.7"}
+
+    resumed = Trial(Path("s0"), {"seed": 0}, [], [start("a"), start("b", dirty=True), start("b", dirty=True)])
+    others = [Trial(Path("s1"), {"seed": 1}, [], [start("a")]), Trial(Path("s2"), {"seed": 2}, [], [])]
+    part = TaskSetResults(env="minigrid/MT3", metric="m", methods={"moore/multi": [resumed, *others]}, marks=[], per_task={})
+    assert code_versions([part]) == {
+        "aaaaaaa; torch 2.13.0+cpu; Python 3.11.7": {"minigrid/MT3 moore/multi": [0, 1]},
+        "bbbbbbb with uncommitted changes; torch 2.13.0+cpu; Python 3.11.7": {"minigrid/MT3 moore/multi": [0]},
+        "no provenance.json": {"minigrid/MT3 moore/multi": [2]},
+    }
 
 
 def test_a_report_of_runs_short_of_every_mark_is_written(sweep, tmp_path):

@@ -6,6 +6,7 @@ task-weight PCA and the experts' mean |cosine| (statistics.py holds the statisti
 from __future__ import annotations
 
 import json
+from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -296,6 +297,36 @@ def task_set_lines(part: TaskSetResults, stats: TaskSetStatistics) -> list[str]:
     return lines + per_task_table(part, stats)
 
 
+def code_version(record: dict) -> str:
+    """One start of a trial in words: '8c0afa3; torch 2.13.0+cpu, ray 2.61.0, ...; Python 3.11.7'."""
+    git = record.get("git")
+    code = git["commit"][:7] + (" with uncommitted changes" if git.get("dirty") else "") if git else "no git checkout"
+    packages = ", ".join(f"{name} {v}" for name, v in (record.get("packages") or {}).items() if v)
+    return f"{code}; {packages}; Python {record.get('python', '?')}"
+
+
+def code_versions(parts: list[TaskSetResults]) -> dict[str, dict[str, list]]:
+    """{code version (code_version): {'<task set> <method>': the seeds of its trials that ran with it}}
+    over the reported trials' provenance.json (a resumed trial has a record per start)."""
+    runs: dict[str, dict[str, list]] = defaultdict(lambda: defaultdict(list))
+    for part in parts:
+        for method, trials in part.methods.items():
+            for trial in trials:
+                for version in dict.fromkeys(map(code_version, trial.provenance)) or ["no provenance.json"]:
+                    runs[version][f"{part.env} {method}"].append(trial.config.get("seed"))
+    return {version: dict(methods) for version, methods in runs.items()}
+
+
+def code_version_lines(parts: list[TaskSetResults]) -> list[str]:
+    """## Code and packages: each code version and package set, and the seeds that ran with it."""
+    lines = ["## Code and packages", "",
+             "From each trial's provenance.json (one record per start of a trial: a resumed trial can list several):", ""]
+    for version, methods in code_versions(parts).items():
+        seeds = "; ".join(f"{method} seed(s) {', '.join(map(str, s))}" for method, s in methods.items())
+        lines.append(f"- {version}: {seeds}")
+    return lines
+
+
 def statistics_json(parts: list[TaskSetResults], stats: list[TaskSetStatistics], bootstrap: Bootstrap) -> dict:
     """aggregates.json: every number of the tables, with the bootstrap's settings."""
     def interval(i: Interval) -> dict:
@@ -314,6 +345,7 @@ def statistics_json(parts: list[TaskSetResults], stats: list[TaskSetStatistics],
             "per_task_mean_at_last_mark": {m: {task: interval(i) for task, i in tasks.items()}
                                            for m, tasks in stat.per_task.items()},
         } for part, stat in zip(parts, stats)},
+        "code_and_packages": code_versions(parts),
     }
 
 
@@ -537,6 +569,7 @@ def summary_text(results_dir: str, parts: list[TaskSetResults], stats: list[Task
               for part in parts for method, trials in part.methods.items()]
     if left_out:
         lines.append(f"- left out, no results of their task set's metric: {', '.join(t.path.name for t in left_out)}")
+    lines += ["", *code_version_lines(parts)]
     if analysis is not None:
         lines += ["", *checkpoint_lines(analysis)]
     return "\n".join(lines) + "\n"

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 from collections import defaultdict
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from functools import cached_property
 from pathlib import Path
 
@@ -13,6 +13,7 @@ import numpy as np
 
 from rllib_moore.envs.task_sets import short_task_name
 from rllib_moore.errors import UsageError
+from rllib_moore.provenance import PROVENANCE_FILE
 
 X_KEY = "num_env_steps_sampled_lifetime"
 # An evaluation's x: the env steps of the weights it evaluated (older runs lack it: X_KEY).
@@ -32,11 +33,13 @@ LABELLED_KEYS = frozenset({
 
 @dataclass
 class Trial:
-    """One trial: its directory, its config (params.json) and its results, one flat dict a row."""
+    """One trial: its directory, its config (params.json), its results (one flat dict a row) and
+    its provenance.json (one record per start; empty where the trial has none)."""
 
     path: Path
     config: dict
     rows: list[dict]
+    provenance: list[dict] = field(default_factory=list)
 
     @property
     def env(self) -> str:
@@ -169,7 +172,9 @@ def load_trials(results_dir: str | Path) -> list[Trial]:
         if rows and final.is_file():
             rows.append(flatten(json.loads(final.read_text())))
         if rows:
-            trials.append(Trial(result_file.parent, json.loads(params.read_text()), rows))
+            record = result_file.with_name(PROVENANCE_FILE)
+            provenance = json.loads(record.read_text()) if record.is_file() else []
+            trials.append(Trial(result_file.parent, json.loads(params.read_text()), rows, provenance))
     if not trials:
         raise UsageError(f"'{results_dir}' holds no result.json with results; pass an experiment directory written by `rllib train file` (e.g. ray_results/<experiment>)")
     return trials
