@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# Issue 21's MiniGrid reports (docs/results/README.md) from the experiment directories of
+# `rllib train file` sweeps: copies each trial's small files (params.json, result.json,
+# final_evaluation.json, provenance.json; no checkpoints) into one tree and runs `rllib report` on it.
+#   bash docs/results/minigrid_report.sh OUT MARKS EXPERIMENT_DIR...
+# e.g. the MT3 -> MT5 transfer on the novel tasks (STORAGE: the sweep's --storage-path):
+#   bash docs/results/minigrid_report.sh docs/results/transfer_mt3_mt5 100000,200000,300000,400000 \
+#       STORAGE/mt5-transfer STORAGE/mt5-scratch
+set -euo pipefail
+out=${1:?OUT: the report folder, e.g. docs/results/mt5}
+marks=${2:?MARKS: the env steps of the table columns, e.g. 250000,500000,750000,1000000}
+shift 2
+[ $# -gt 0 ] || { echo "give at least one experiment directory, e.g. STORAGE/mt5-comparison" >&2; exit 2; }
+runs=$(mktemp -d)/runs
+for experiment in "$@"; do
+    [ -d "$experiment" ] || { echo "no experiment directory '$experiment'; give <storage>/<experiment> of the sweep" >&2; exit 2; }
+    for trial in "$experiment"/*/; do
+        [ -f "$trial/result.json" ] || continue
+        copy=$runs/$(basename "$experiment")/$(basename "$trial")
+        mkdir -p "$copy"
+        for f in params.json result.json final_evaluation.json provenance.json; do
+            if [ -f "$trial/$f" ]; then cp "$trial/$f" "$copy/"; fi
+        done
+    done
+done
+mkdir -p "$out" && rm -f "$out"/*.png "$out/summary.md" "$out/aggregates.json"  # the report's files; README.md stays
+.venv/bin/rllib report "$runs" --out "$out" --marks "$marks" --bootstrap-reps 2000 --bootstrap-seed 0
