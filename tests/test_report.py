@@ -320,7 +320,8 @@ def test_code_versions_list_every_start_of_every_trial():
 def test_a_report_of_runs_short_of_every_mark_is_written(sweep, tmp_path):
     """Runs still going (every mark beyond their end): the tables say so, the figures are still drawn."""
     out = tmp_path / "early"
-    report(str(sweep), "--out", str(out), "--marks", "100000000,200000000", cwd=tmp_path)
+    report(str(sweep), "--out", str(out), "--marks", "100000000,200000000", "--title", "MT3 so far", cwd=tmp_path)
+    assert (out / "summary.md").read_text().startswith("# MT3 so far\n")
     rows = table_rows((out / "summary.md").read_text())
     assert rows and all(cells[1:] == ["—", "—", "—"] for cells in rows.values()), rows
     assert (out / "performance_profiles.png").stat().st_size > 0

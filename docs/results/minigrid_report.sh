@@ -12,6 +12,7 @@ marks=${2:?MARKS: the env steps of the table columns, e.g. 250000,500000,750000,
 shift 2
 [ $# -gt 0 ] || { echo "give at least one experiment directory, e.g. STORAGE/mt5-comparison" >&2; exit 2; }
 runs=$(mktemp -d)/runs
+title="Report: $*"  # the experiment directories, not the temporary copy
 for experiment in "$@"; do
     [ -d "$experiment" ] || { echo "no experiment directory '$experiment'; give <storage>/<experiment> of the sweep" >&2; exit 2; }
     for trial in "$experiment"/*/; do
@@ -24,4 +25,5 @@ for experiment in "$@"; do
     done
 done
 mkdir -p "$out" && rm -f "$out"/*.png "$out/summary.md" "$out/aggregates.json"  # the report's files; README.md stays
-.venv/bin/rllib report "$runs" --out "$out" --marks "$marks" --bootstrap-reps 2000 --bootstrap-seed 0
+.venv/bin/rllib report "$runs" --out "$out" --marks "$marks" --bootstrap-reps 2000 --bootstrap-seed 0 \
+    --title "$title"

@@ -537,11 +537,11 @@ def task_set_results(trials: list[Trial], metric: str | None, marks: str | None)
     return parts
 
 
-def summary_text(results_dir: str, parts: list[TaskSetResults], stats: list[TaskSetStatistics],
+def summary_text(title: str, parts: list[TaskSetResults], stats: list[TaskSetStatistics],
                  bootstrap: Bootstrap, left_out: list[Trial], analysis: CheckpointAnalysis | None) -> str:
-    """summary.md: how the numbers are made, per task set the metric and the tables, the seeds per
-    method, the checkpoint."""
-    lines = [f"# Report: {results_dir}", "",
+    """summary.md under the heading `title`: how the numbers are made, per task set the metric and
+    the tables, the seeds per method, the checkpoint, the code and packages."""
+    lines = [f"# {title}", "",
              (f"x axis: `{X_KEY}`; an evaluation sits at `{EVAL_X_KEY}`, the env steps of the weights it evaluated, "
               "where its run logs them. A method is one label: `model_config.method`/`heads`, `+transfer(<base "
               "experiment>)` for a trial that loaded its experts from a base run, `+pcgrad`, `+cos`, `+bf16`, and "
@@ -595,8 +595,9 @@ def write_figures(parts: list[TaskSetResults], stats: list[TaskSetStatistics], b
 
 
 def make_report(results_dir: str, out: str | None = None, metric: str | None = None, marks: str | None = None,
-                checkpoint: str | None = None, bootstrap: Bootstrap = Bootstrap()) -> Report:
-    """Reads and checks everything first, then writes the figures, aggregates.json and summary.md under `out`."""
+                checkpoint: str | None = None, bootstrap: Bootstrap = Bootstrap(), title: str | None = None) -> Report:
+    """Reads and checks everything first, then writes the figures, aggregates.json and summary.md
+    (headed `title`, default 'Report: <results_dir>') under `out`."""
     if bootstrap.reps < 1:
         raise UsageError(f"--bootstrap-reps {bootstrap.reps} is not a number of replications; use e.g. --bootstrap-reps 2000")
     trials = load_trials(results_dir)
@@ -607,7 +608,7 @@ def make_report(results_dir: str, out: str | None = None, metric: str | None = N
     stats = [task_set_statistics(part, bootstrap) for part in parts]
     out_dir = Path(out).expanduser() if out else Path(results_dir).expanduser() / "report"
     out_dir.mkdir(parents=True, exist_ok=True)
-    summary = summary_text(results_dir, parts, stats, bootstrap, [t for t in trials if t.path not in reported], analysis)
+    summary = summary_text(title or f"Report: {results_dir}", parts, stats, bootstrap, [t for t in trials if t.path not in reported], analysis)
     files = write_figures(parts, stats, bootstrap, analysis, out_dir)
     (out_dir / "aggregates.json").write_text(json.dumps(statistics_json(parts, stats, bootstrap), indent=1))
     (out_dir / "summary.md").write_text(summary)

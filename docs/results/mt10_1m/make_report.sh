@@ -16,4 +16,6 @@ for pair in "moore:${1:?MOORE trial dir}" "mtsac:${2:?MTSAC trial dir}"; do
     done
     .venv/bin/python benchmarks/learning_curve.py "$trial" --out $out/curve_$name.json --table $out/time_$name.md
 done
-.venv/bin/rllib report $runs --out $out --marks 250000,500000,750000,1000000 --bootstrap-reps 2000 --bootstrap-seed 0
+title="Report: MOORE $1, MTSAC $2"  # the trial directories, not the temporary copy
+.venv/bin/rllib report $runs --out $out --marks 250000,500000,750000,1000000 --bootstrap-reps 2000 --bootstrap-seed 0 \
+    --title "$title"
