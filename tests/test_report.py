@@ -251,10 +251,14 @@ def test_labels_tell_apart_every_setting_that_differs():
     labels = method_labels(trials)
     assert labels == {Path("scratch"): "moore/multi+num_experts=3", Path("scratch1"): "moore/multi+num_experts=3",
                       Path("transfer"): "moore/multi+transfer(mt5-base)+num_experts=3", Path("k4"): "moore/multi+num_experts=4",
-                      Path("cos"): "moe/multi+cos(0.5)+num_experts=3", Path("pcgrad_bf16"): "single_expert/multi+pcgrad+bf16+num_experts=3"}
+                      Path("cos"): "moe/multi+cos(0.5)+num_experts=3", Path("pcgrad_bf16"): "single_expert/multi+pcgrad+bf16"}
     # a setting that only some trials name shows as unset in the others; equal settings stay out of the label
     labels = method_labels([trial("a", lr=1e-4, model_config={"method": "moe", "num_experts": 2}), trial("b", model_config={"method": "moe"})])
     assert labels == {Path("a"): "moe/multi+lr=0.0001", Path("b"): "moe/multi+lr=unset"}
+    # a one-expert network ignores num_experts: the MT10 pair differs in the task id input, not in experts
+    labels = method_labels([trial("moore", model_config={"method": "moore", "num_experts": 4}),
+                            trial("mtsac", model_config={"method": "single_expert", "heads": "single", "task_id_in_input": True})])
+    assert labels == {Path("moore"): "moore/multi+task_id_in_input=false", Path("mtsac"): "single_expert/single+task_id_in_input=true"}
 
 
 def test_transfer_sweep_report_keeps_transfer_and_scratch_apart(transfer_sweep):  # conftest.py's sweep

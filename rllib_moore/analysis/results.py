@@ -29,6 +29,8 @@ LABELLED_KEYS = frozenset({
     "seed", "env", "env_config/tasks", "model_config/method", "model_config/heads", "model_config/transfer_from",
     "pcgrad", "cosine_loss_coeff", "learner_precision",
 })
+# settings()' value of a key the trial's network does not read: it neither differs nor shows.
+IGNORED = "ignored"
 
 
 @dataclass
@@ -95,8 +97,9 @@ def transfer_source(source: str | dict) -> str:
 
 
 def settings(config: dict) -> dict[str, str]:
-    """{'a/b': JSON of its value} of a trial's config, model_config keys it leaves out at their defaults."""
-    from rllib_moore.modules.config import NetworkConfig
+    """{'a/b': JSON of its value} of a trial's config, model_config keys it leaves out at their
+    defaults, and IGNORED for num_experts of a one-expert method (its network has one expert)."""
+    from rllib_moore.modules.config import METHOD_ALIASES, ONE_EXPERT_METHODS, NetworkConfig
 
     defaults = {f.name: getattr(NetworkConfig, f.name) for f in fields(NetworkConfig)}
     full = {**config, "model_config": {**defaults, **(config.get("model_config") or {})}}
@@ -106,7 +109,11 @@ def settings(config: dict) -> dict[str, str]:
             return {k: v for key, item in value.items() for k, v in flat(item, f"{prefix}{key}/").items()}
         return {prefix.rstrip("/"): json.dumps(value, sort_keys=True)}
 
-    return flat(full, "")
+    values = flat(full, "")
+    method = full["model_config"]["method"]
+    if METHOD_ALIASES.get(method, method) in ONE_EXPERT_METHODS:
+        values["model_config/num_experts"] = IGNORED
+    return values
 
 
 def method_labels(trials: list[Trial]) -> dict[Path, str]:
@@ -115,11 +122,12 @@ def method_labels(trials: list[Trial]) -> dict[Path, str]:
     so that trials of different settings never count as seeds of one method."""
     values = {trial.path: settings(trial.config) for trial in trials}
     keys = sorted({key for v in values.values() for key in v} - LABELLED_KEYS)
-    differing = [key for key in keys if len({v.get(key) for v in values.values()}) > 1]
+    differing = [key for key in keys if len({v.get(key) for v in values.values()} - {IGNORED}) > 1]
 
     def label(trial: Trial) -> str:
         own = values[trial.path]
-        extra = "".join(f"+{key.removeprefix('model_config/')}={show(own.get(key))}" for key in differing)
+        extra = "".join(f"+{key.removeprefix('model_config/')}={show(own.get(key))}"
+                        for key in differing if own.get(key) != IGNORED)
         return method_label(trial.config) + extra
 
     return {trial.path: label(trial) for trial in trials}
