@@ -381,15 +381,22 @@ def plot_curves(panels: list[tuple[str, dict[str, list[Trial]], list[str]]], boo
     """One subplot per (title, {method: trials}, keys): a curve per method of the mean over the keys."""
     colors = method_colors(method for _, by_method, _ in panels for method in by_method)
     fig, axes = new_figure(len(panels))
+    legend = {}  # label -> line: one legend under all panels, where long labels cover no curve
     for ax, (title, by_method, keys) in zip(axes, panels):
         for method, trials in by_method.items():
             curve = seed_curve(trials, keys, bootstrap)
             if curve is not None:
                 draw_curve(ax, curve, method, colors[method])
-        ylabel = keys[0].rpartition("/")[2] + (f", mean over {len(keys)} tasks" if len(keys) > 1 else "")
-        ax.set(title=title, xlabel="env steps", ylabel=ylabel)
+        title += f": mean over {len(keys)} tasks" if len(keys) > 1 else ""
+        ax.set(title=title, xlabel="env steps", ylabel=keys[0].rpartition("/")[2])
         ax.grid(alpha=0.3)
-        ax.legend(fontsize="small")
+        for line, label in zip(*ax.get_legend_handles_labels()):
+            legend.setdefault(label, line)
+    if legend:
+        ncols = min(4, len(panels), len(legend))
+        fig.legend(list(legend.values()), list(legend), loc="outside lower center", ncols=ncols, fontsize="small")
+        width, height = fig.get_size_inches()
+        fig.set_size_inches(width, height + 0.25 * -(-len(legend) // ncols))  # room for its rows
     fig.savefig(path, dpi=100)
 
 
