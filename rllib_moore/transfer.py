@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from rllib_moore.modules.config import METHOD_ALIASES, NetworkConfig
+from rllib_moore.modules.config import NetworkConfig, current_name
 
 
 def find_base_checkpoint(experiment_dir: str, config: dict) -> str:
@@ -31,6 +31,5 @@ def find_base_checkpoint(experiment_dir: str, config: dict) -> str:
 def _identity(config: dict) -> tuple:
     """What a transfer run shares with its base run: seed, method, num_experts, heads."""
     model, default = config.get("model_config") or {}, NetworkConfig()
-    method = model.get("method", default.method)
-    return (config.get("seed"), METHOD_ALIASES.get(method, method), model.get("num_experts", default.num_experts),
+    return (config.get("seed"), current_name(model.get("method", default.method)), model.get("num_experts", default.num_experts),
             model.get("heads", default.heads))

@@ -66,14 +66,20 @@ class Trial:
         return np.array([p[0] for p in points], dtype=float), np.array([p[1] for p in points], dtype=float)
 
 
+def method_of(config: dict) -> str:
+    """The trial's method by its current name (old runs' 'mtppo' / 'mtsac' too), silently."""
+    from rllib_moore.modules.config import NetworkConfig, current_name
+
+    return current_name((config.get("model_config") or {}).get("method", NetworkConfig.method))
+
+
 def method_label(config: dict) -> str:
     """'moore/multi', plus '+transfer(<base experiment>)', '+pcgrad', '+cos' (its coefficient where
     not 1: '+cos(0.5)') and '+bf16' when the config sets them."""
-    from rllib_moore.modules.config import METHOD_ALIASES, NetworkConfig
+    from rllib_moore.modules.config import NetworkConfig
 
     model = config.get("model_config") or {}
-    method = model.get("method", NetworkConfig.method)
-    label = f"{METHOD_ALIASES.get(method, method)}/{model.get('heads', NetworkConfig.heads)}"  # old runs' 'mtppo' too
+    label = f"{method_of(config)}/{model.get('heads', NetworkConfig.heads)}"
     if model.get("transfer_from"):
         label += f"+transfer({transfer_source(model['transfer_from'])})"
     if config.get("pcgrad"):
@@ -99,7 +105,7 @@ def transfer_source(source: str | dict) -> str:
 def settings(config: dict) -> dict[str, str]:
     """{'a/b': JSON of its value} of a trial's config, model_config keys it leaves out at their
     defaults, and IGNORED for num_experts of a one-expert method (its network has one expert)."""
-    from rllib_moore.modules.config import METHOD_ALIASES, ONE_EXPERT_METHODS, NetworkConfig
+    from rllib_moore.modules.config import ONE_EXPERT_METHODS, NetworkConfig
 
     defaults = {f.name: getattr(NetworkConfig, f.name) for f in fields(NetworkConfig)}
     full = {**config, "model_config": {**defaults, **(config.get("model_config") or {})}}
@@ -110,8 +116,7 @@ def settings(config: dict) -> dict[str, str]:
         return {prefix.rstrip("/"): json.dumps(value, sort_keys=True)}
 
     values = flat(full, "")
-    method = full["model_config"]["method"]
-    if METHOD_ALIASES.get(method, method) in ONE_EXPERT_METHODS:
+    if method_of(config) in ONE_EXPERT_METHODS:
         values["model_config/num_experts"] = IGNORED
     return values
 

@@ -75,6 +75,12 @@ class NetworkConfig:
         return 1 if self.method in ONE_EXPERT_METHODS else self.num_experts
 
 
+def current_name(method: str) -> str:
+    """The method's current name ('mtppo' and 'mtsac' -> 'single_expert'), silently: for reading
+    old runs' configs (canonical_method warns where a user's config is checked)."""
+    return METHOD_ALIASES.get(method, method)
+
+
 def canonical_method(method: str) -> str:
     """The method's current name ('mtppo' and 'mtsac' -> 'single_expert', with a deprecation line)."""
     if method in METHOD_ALIASES:
