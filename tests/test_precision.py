@@ -14,6 +14,7 @@ from rllib_moore.envs import TASK_ID, get_task_set
 from rllib_moore.modules import heads, mixing, network
 from rllib_moore.modules import sac_module as out
 from rllib_moore.modules.gram_schmidt import gram_schmidt
+from rllib_moore.modules import precision
 from rllib_moore.modules.precision import forward_precision
 from rllib_moore.rules import SettingError
 
@@ -72,8 +73,37 @@ def test_learner_precision_is_a_checked_setting():
         assert cfg.learner_precision == "fp32"
         assert cfg.update_from_dict({"learner_precision": "bf16"}).learner_precision == "bf16"
         assert cfg.multitask(learner_precision="fp32").learner_precision == "fp32"
+        assert cfg.update_from_dict({"learner_precision": "auto"}).learner_precision == "auto"
         with pytest.raises(SettingError, match="learner_precision"):
             cfg.update_from_dict({"learner_precision": "fp16"})
+
+
+@pytest.mark.parametrize("amx, avx512_bf16, expected", [
+    (True, False, "bf16"), (False, True, "bf16"), (False, False, "fp32")])
+def test_auto_precision_is_bf16_only_on_cpus_with_bf16_matmul_hardware(monkeypatch, amx, avx512_bf16, expected):
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: amx)
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: avx512_bf16)
+    assert precision.resolve_precision("auto", "cpu") == expected
+    assert precision.resolve_precision("fp32", "cpu") == "fp32"  # explicit settings stay as they are
+    assert precision.resolve_precision("bf16", "cpu") == "bf16"
+
+
+def test_bf16_without_bf16_hardware_warns_that_it_is_emulated(monkeypatch, caplog):
+    monkeypatch.setattr(precision, "has_native_bf16", lambda device_type: False)
+    with caplog.at_level("WARNING", logger=precision.__name__):
+        assert precision.resolve_precision("bf16", "cpu") == "bf16"
+    assert "emulates bf16" in caplog.text and "'auto' or 'fp32'" in caplog.text
+    caplog.clear()
+    with caplog.at_level("WARNING", logger=precision.__name__):
+        precision.resolve_precision("auto", "cpu")
+    assert not caplog.text
+
+
+def test_a_learner_runs_the_precision_resolved_when_it_was_built(learners):
+    for learner, expected in zip(learners, ("fp32", "bf16")):
+        assert learner.precision == expected  # resolve_precision's value (auto would be resolved here)
+        with learner.forward_precision():
+            assert torch.is_autocast_enabled("cpu") == (expected == "bf16")
 
 
 def test_bf16_update_is_fp32_within_a_few_percent(learners):
@@ -165,6 +195,7 @@ def test_rllib_report_tells_the_precisions_apart():
     model = {"model_config": {"method": "moore", "heads": "multi"}}
     assert method_label({**model, "learner_precision": "bf16"}) == "moore/multi+bf16"
     assert method_label({**model, "learner_precision": "fp32"}) == method_label(model) == "moore/multi"
+    assert method_label({**model, "learner_precision": "auto"}) == "moore/multi+auto"
 
 
 def test_compiled_mix_keeps_gram_schmidt_float32_under_bf16():

@@ -29,7 +29,8 @@ mt10-moore:
     evaluation_parallel_to_training: true
     restart_failed_env_runners: true
     learner_num_threads: 2   # torch threads of the learner (Tune starts trials with 1)
-    # bf16 autocast of the networks' matmuls: 2.16x faster MT10 updates on a CPU with AMX, learning
-    # unchanged at 200k env steps (docs/results/mt10_precision/); on a CPU without AMX or
-    # AVX-512 bf16 it is slower: use fp32 there (the package's default).
-    learner_precision: bf16
+    # auto: bf16 autocast of the networks' matmuls where the learner's CPU (AMX, AVX512-BF16) or GPU
+    # multiplies bf16 in hardware (2.16x faster MT10 updates with AMX, learning unchanged at 200k
+    # env steps: docs/results/mt10_precision/), fp32 elsewhere (an AVX2 CPU emulates bf16, 6.9x
+    # slower). Set fp32 or bf16 to fix it across machines.
+    learner_precision: auto

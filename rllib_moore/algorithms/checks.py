@@ -22,6 +22,7 @@ from rllib_moore.algorithms.paco_maskout import RESET_METHODS
 from rllib_moore.envs.multitask import check_env_config, env_config_rules, task_set_of
 from rllib_moore.modules.config import check_model_config, check_num_experts
 from rllib_moore.modules.experts import representation_size
+from rllib_moore.modules.precision import PRECISION_CHOICES
 from rllib_moore.rules import (
     BOOL, MAPPING, NON_NEGATIVE, NONE, POSITIVE, STRING, Rule, SettingError, check_value, choice, integer, number,
     check_settings, rule_from_default, schedule,
@@ -53,7 +54,7 @@ COMMON_RULES: dict[str, Rule] = {
     "eval_episodes_per_task": integer(1),
     "eval_envs_per_task": integer(1) | NONE,
     "learner_num_threads": integer(1) | NONE,
-    "learner_precision": choice("fp32", "bf16"),
+    "learner_precision": choice(*PRECISION_CHOICES),
     "max_consecutive_nonfinite_updates": integer(0),
     "reset_envs_each_iteration": BOOL,
 }

@@ -8,7 +8,7 @@ import contextlib
 from ray.rllib.core.learner.torch.torch_learner import TorchLearner
 from ray.rllib.utils.annotations import override
 
-from rllib_moore.modules.precision import forward_precision, full_precision
+from rllib_moore.modules.precision import forward_precision, full_precision, resolve_precision
 
 
 class MixedPrecisionLearner:
@@ -16,9 +16,15 @@ class MixedPrecisionLearner:
     pass with autocast off (their inputs, the heads' outputs, are float32). The parameters, their
     gradients and the optimiser state are float32 in both precisions; fp32 enters no autocast."""
 
+    @override(TorchLearner)
+    def build(self) -> None:
+        super().build()
+        # auto becomes bf16 or fp32 here, once, by this learner's device (modules/precision.py).
+        self.precision = resolve_precision(self.config.learner_precision, self._device.type)
+
     def forward_precision(self) -> contextlib.AbstractContextManager:
         """The context of this learner's network forward passes (autocast bf16, or none for fp32)."""
-        return forward_precision(self.config.learner_precision, self._device.type)
+        return forward_precision(self.precision, self._device.type)
 
     @override(TorchLearner)
     def _uncompiled_update(self, batch, **kwargs):

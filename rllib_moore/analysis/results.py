@@ -87,8 +87,9 @@ def method_label(config: dict) -> str:
     cosine = config.get("cosine_loss_coeff") or 0
     if cosine > 0:
         label += "+cos" if cosine == 1 else f"+cos({cosine:g})"
-    if config.get("learner_precision") == "bf16":
-        label += "+bf16"
+    precision = config.get("learner_precision")
+    if precision in ("bf16", "auto"):  # auto: bf16 or fp32 by the learner's hardware (provenance.json's cpu)
+        label += f"+{precision}"
     return label
 
 

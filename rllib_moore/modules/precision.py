@@ -1,4 +1,4 @@
-"""Mixed precision of the learner's forward passes: `learner_precision` fp32 | bf16.
+"""Mixed precision of the learner's forward passes: `learner_precision` fp32 | bf16 | auto.
 
 bf16: the networks' matmuls and convolutions (the experts' layers) run under torch.autocast in
 bfloat16; the master weights, the optimiser state, the losses and the gradients stay float32
@@ -10,23 +10,59 @@ right after the CNN (modules/experts.py): at MiniGrid's shapes the gathers, scat
 ops that follow run far slower in bf16 than in float32 on the CPU (an MT3 iteration 8.9 s in bf16
 against 3.9 s with the cast). benchmarks/precision_error.py measures what each float32 part saves.
 fp32 enters no autocast at all: the computation is exactly the one without the setting.
+auto: bf16 where the learner's device multiplies bf16 matrices in hardware (a CPU with AMX or
+AVX512-BF16, a CUDA GPU of compute capability 8.0 or more), fp32 elsewhere. Without that hardware
+bf16 is emulated: an MT10 MOORE update on an AVX2-only CPU (AMD EPYC, Zen 3) takes 6.9x longer in
+bf16 than in fp32 (benchmarks/results/metaworld_precision_avx2.json, interleaved rounds on a shared
+CPU), so an explicit bf16 there logs a warning.
 """
 
 from __future__ import annotations
 
 import contextlib
 import functools
+import logging
 from typing import Callable, TypeVar
 
 import torch
 
 PRECISIONS = {"fp32": None, "bf16": torch.bfloat16}  # learner_precision -> autocast dtype (None: no autocast)
+AUTO = "auto"  # learner_precision: bf16 where the device has bf16 matmul hardware, else fp32
+PRECISION_CHOICES = (*PRECISIONS, AUTO)
 
 F = TypeVar("F", bound=Callable)
+logger = logging.getLogger(__name__)
+
+
+def has_native_bf16(device_type: str) -> bool:
+    """Whether this machine's `device_type` multiplies bf16 matrices in hardware (CPU: AMX or
+    AVX512-BF16; CUDA: compute capability 8.0+), not by emulation."""
+    if device_type == "cuda":
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported(including_emulation=False)
+    if device_type == "cpu":
+        return torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported()
+    return False
+
+
+def resolve_precision(precision: str, device_type: str) -> str:
+    """The precision a learner on `device_type` runs: fp32 | bf16 as given, auto by the hardware;
+    bf16 on a device without bf16 hardware logs a warning (it runs many times slower)."""
+    if precision not in PRECISION_CHOICES:
+        raise ValueError(f"learner_precision={precision!r} is unknown; use one of {list(PRECISION_CHOICES)}")
+    native = has_native_bf16(device_type)
+    if precision == AUTO:
+        return "bf16" if native else "fp32"
+    if precision == "bf16" and not native:
+        logger.warning(
+            "learner_precision='bf16' on a %s without bf16 matmul hardware (AMX, AVX512-BF16 or CUDA 8.0+) "
+            "emulates bf16: the updates run many times slower than fp32 (6.9x for MT10 MOORE on an AVX2 CPU); "
+            "use learner_precision 'auto' or 'fp32'", device_type.upper())
+    return precision
 
 
 def forward_precision(precision: str, device_type: str) -> contextlib.AbstractContextManager:
-    """The context of a learner's network forward passes: autocast to bf16, or nothing for fp32."""
+    """The context of a learner's network forward passes: autocast to bf16, or nothing for fp32
+    (`precision` as resolve_precision returns it)."""
     if precision not in PRECISIONS:
         raise ValueError(f"learner_precision={precision!r} is unknown; use one of {sorted(PRECISIONS)}")
     dtype = PRECISIONS[precision]
