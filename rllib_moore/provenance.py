@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import datetime
 import importlib.metadata
+import os
 import platform
 import subprocess
 from pathlib import Path
@@ -55,11 +56,30 @@ def git_commit() -> dict | None:
     return {"commit": commit, "dirty": bool(status)}
 
 
+def cpu_model() -> str:
+    """The CPU's model name ('AMD EPYC', 'Intel(R) Xeon(R) ...'): /proc/cpuinfo's on Linux,
+    platform.processor() elsewhere, else the architecture."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine() -> dict:
+    """The CPU and its core count: the speed of a run, and whether bf16 had hardware (README "Speed")."""
+    return {"cpu": cpu_model(), "cores": os.cpu_count()}
+
+
 def provenance() -> dict:
-    """Package versions, git commit, Python and the time: one record to store beside a result."""
+    """Package versions, git commit, Python, the machine and the time: one record to store beside a result."""
     return {
         "packages": package_versions(),
         "git": git_commit(),
         "python": platform.python_version(),
+        "machine": machine(),
         "recorded_at": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
     }

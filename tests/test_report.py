@@ -321,6 +321,15 @@ def test_code_versions_list_every_start_of_every_trial():
     }
 
 
+def test_a_code_version_names_the_machine_where_the_record_has_it():
+    from rllib_moore.analysis.report import code_version
+
+    record = {"git": None, "packages": {"torch": "2.13.0+cpu"}, "python": "3.11.7"}
+    assert code_version(record) == "no git checkout; torch 2.13.0+cpu; Python 3.11.7"  # an older record
+    assert code_version({**record, "machine": {"cpu": "AMD EPYC", "cores": 2}}) == (
+        "no git checkout; torch 2.13.0+cpu; Python 3.11.7; AMD EPYC, 2 cores")
+
+
 def test_a_report_of_runs_short_of_every_mark_is_written(sweep, tmp_path):
     """Runs still going (every mark beyond their end): the tables say so, the figures are still drawn."""
     out = tmp_path / "early"

@@ -298,13 +298,16 @@ def task_set_lines(part: TaskSetResults, stats: TaskSetStatistics) -> list[str]:
 
 
 def code_version(record: dict) -> str:
-    """One start of a trial in words: '8c0afa3; torch 2.13.0+cpu, ray 2.61.0, ...; Python 3.11.7'."""
+    """One start of a trial in words: '8c0afa3; torch 2.13.0+cpu, ray 2.61.0, ...; Python 3.11.7; AMD EPYC,
+    2 cores' (the machine only in records that have it)."""
     git = record.get("git")
     code = "no git checkout"
     if git:
         code = git["commit"][:7] + (" with uncommitted changes" if git.get("dirty") else "")
     packages = ", ".join(f"{name} {v}" for name, v in (record.get("packages") or {}).items() if v)
-    return f"{code}; {packages}; Python {record.get('python', '?')}"
+    words = f"{code}; {packages}; Python {record.get('python', '?')}"
+    machine = record.get("machine")
+    return f"{words}; {machine['cpu']}, {machine['cores']} cores" if machine else words
 
 
 def code_versions(parts: list[TaskSetResults]) -> dict[str, dict[str, list]]:
