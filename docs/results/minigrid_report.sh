@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Issue 21's MiniGrid reports (docs/results/README.md) from the experiment directories of
 # `rllib train file` sweeps: copies each trial's small files (params.json, result.json,
-# final_evaluation.json, provenance.json; no checkpoints) into one tree and runs `rllib report` on it.
+# final_evaluation.json, provenance.json; no checkpoints) into one tree, runs `rllib report` on it and
+# keeps the tree as OUT/trials.tar.xz (about 45 kB a trial): the report can be remade from the repo,
+# `tar -xJf OUT/trials.tar.xz -C DIR && rllib report DIR/runs ...`, when the runs' machine is gone.
 #   bash docs/results/minigrid_report.sh OUT MARKS EXPERIMENT_DIR...
 # e.g. the MT3 -> MT5 transfer on the novel tasks (STORAGE: the sweep's --storage-path):
 #   bash docs/results/minigrid_report.sh docs/results/transfer_mt3_mt5 100000,200000,300000,400000 \
@@ -25,5 +27,6 @@ for experiment in "$@"; do
     done
 done
 mkdir -p "$out" && rm -f "$out"/*.png "$out/summary.md" "$out/aggregates.json"  # the report's files; README.md stays
+tar -C "$(dirname "$runs")" -cJf "$out/trials.tar.xz" runs
 .venv/bin/rllib report "$runs" --out "$out" --marks "$marks" --bootstrap-reps 2000 --bootstrap-seed 0 \
     --title "$title"
