@@ -394,7 +394,7 @@ def report(args: argparse.Namespace) -> int:
 
     given = {"reps": args.bootstrap_reps, "seed": args.bootstrap_seed}
     bootstrap = Bootstrap(**{name: value for name, value in given.items() if value is not None})  # the rest: its defaults
-    result = make_report(args.results_dir, out=args.out, metric=args.metric, marks=args.marks, checkpoint=args.checkpoint,
+    result = make_report(args.results_dirs, out=args.out, metric=args.metric, marks=args.marks, checkpoint=args.checkpoint,
                          bootstrap=bootstrap, title=args.title)
     print(result.summary)
     print("wrote " + ", ".join(str(path) for path in result.files))
@@ -444,12 +444,14 @@ def build_parser() -> argparse.ArgumentParser:
     ls.set_defaults(func=list_things)
 
     rp = sub.add_parser("report", help="figures and a Markdown summary of a sweep's results")
-    rp.add_argument("results_dir", help="an experiment directory written by `rllib train file`, or a storage directory of several")
-    rp.add_argument("--out", help="output directory (default RESULTS_DIR/report)")
+    rp.add_argument("results_dirs", nargs="+", metavar="RESULTS_DIR",
+                    help="experiment directories written by `rllib train file` (or storage directories of several, "
+                         "or trial directories), reported together")
+    rp.add_argument("--out", help="output directory (default RESULTS_DIR/report; required with several)")
     rp.add_argument("--metric", help="result key (default evaluation/env_runners/success_rate_mean if present, else .../episode_return_mean)")
     rp.add_argument("--marks", help="env steps of the table's columns, e.g. 100000,300000,600000 (default: 5 up to the shortest run's end)")
     rp.add_argument("--checkpoint", help="a trial checkpoint: also the task-weight PCA and the experts' mean |cosine|")
-    rp.add_argument("--title", help="the summary's heading (default 'Report: RESULTS_DIR')")
+    rp.add_argument("--title", help="the summary's heading (default 'Report: RESULTS_DIR, ...')")
     rp.add_argument("--bootstrap-reps", type=int,
                     help="replications of rliable's stratified bootstrap behind every CI (default: BOOTSTRAP_REPS of rllib_moore/analysis/statistics.py)")
     rp.add_argument("--bootstrap-seed", type=int, help="seed of the bootstrap's random draws (default 0)")

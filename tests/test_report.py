@@ -195,6 +195,7 @@ def test_checkpoint_pca_and_expert_cosine(sweep, moore_report):
         (["SWEEP", "--marks", "100k"], ["--marks '100k' is not a comma-separated list"]),
         (["SWEEP", "--bootstrap-reps", "0"], ["--bootstrap-reps 0 is not a number of replications"]),
         (["SWEEP", "--checkpoint", "no/such/checkpoint"], ["no/such/checkpoint' does not exist"]),
+        (["SWEEP", "SWEEP"], ["hold some trials twice", "give each experiment directory once"]),
     ],
 )
 def test_bad_input(sweep, tmp_path, args, fragments):
@@ -206,6 +207,25 @@ def test_bad_input(sweep, tmp_path, args, fragments):
     assert len(lines) == 1 and lines[0].startswith("rllib: error:"), out.stderr
     assert all(fragment in lines[0] for fragment in fragments), lines[0]
     assert not (tmp_path / "out").exists()
+
+
+def test_trial_directories_given_one_by_one_report_as_their_sweep_does(sweep, tmp_path):
+    marks = ("--marks", ",".join(map(str, MARKS)))
+    report(str(sweep), "--out", str(tmp_path / "whole"), *marks, cwd=tmp_path)
+    trials = sorted(str(p.parent) for p in sweep.glob("*/result.json"))
+    assert len(trials) == 4
+    report(*trials, "--out", str(tmp_path / "each"), *marks, cwd=tmp_path)
+    whole, each = ((tmp_path / d / "summary.md").read_text() for d in ("whole", "each"))
+    assert table_rows(each) == table_rows(whole) and table_rows(whole)
+    assert each.startswith(f"# Report: {', '.join(trials)}\n")
+
+
+def test_several_results_directories_need_an_output_directory(sweep, tmp_path):
+    trials = sorted(str(p.parent) for p in sweep.glob("*/result.json"))[:2]
+    out = rllib("report", *trials, cwd=tmp_path, timeout=120)
+    assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1, out.stderr
+    assert "give --out DIR" in out.stderr
+    assert not any((Path(t) / "report").exists() for t in trials)
 
 
 def test_bootstrap_interval_stays_within_the_scores_where_t_runs_outside():

@@ -306,6 +306,25 @@ def _kill_group(proc: subprocess.Popen, sig: int) -> None:
         pass
 
 
+def _wait_until_group_stopped(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
+    """Returns once every process of proc's group is stopped: SIGSTOP lands asynchronously, and a
+    process on the other core can go on writing (and rename its file) for a moment after killpg."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        states = []
+        for stat in Path("/proc").glob("[0-9]*/stat"):
+            try:
+                fields = stat.read_text().rsplit(")", 1)[1].split()  # after "pid (comm)": state, ppid, pgrp, ...
+            except (OSError, IndexError):
+                continue  # the process ended
+            if int(fields[2]) == proc.pid:
+                states.append(fields[0])
+        if all(state in "tTZX" for state in states):
+            return
+        time.sleep(0.001)
+    raise AssertionError(f"the run's processes did not stop within {timeout_s} s of SIGSTOP")
+
+
 def test_ctrl_c_stops_cleanly_says_how_to_resume_and_the_resumed_run_is_the_same(tmp_path):
     yaml_file = tmp_path / "mt3.yaml"
     yaml_file.write_text(SMALL_MT3)
@@ -362,6 +381,7 @@ def test_run_killed_while_writing_a_checkpoint_resumes_from_the_last_complete_on
             partial = [p for p in (tmp_path / "tmp").glob(f"*/{REPLAY_STATE_FILE}.tmp-*") if p not in tried]
             if partial:
                 _kill_group(proc, signal.SIGSTOP)
+                _wait_until_group_stopped(proc)
                 if partial[0].exists() and not (partial[0].parent / REPLAY_STATE_FILE).exists():
                     break
                 tried.add(partial[0])

@@ -606,21 +606,28 @@ def write_figures(parts: list[TaskSetResults], stats: list[TaskSetStatistics], b
     return written
 
 
-def make_report(results_dir: str, out: str | None = None, metric: str | None = None, marks: str | None = None,
-                checkpoint: str | None = None, bootstrap: Bootstrap = Bootstrap(), title: str | None = None) -> Report:
+def make_report(results_dirs: str | list[str], out: str | None = None, metric: str | None = None,
+                marks: str | None = None, checkpoint: str | None = None, bootstrap: Bootstrap = Bootstrap(),
+                title: str | None = None) -> Report:
     """Reads and checks everything first, then writes the figures, aggregates.json and summary.md
-    (headed `title`, default 'Report: <results_dir>') under `out`."""
+    (headed `title`, default 'Report: <results dirs>') under `out` (default <the one results dir>/report)."""
+    dirs = [results_dirs] if isinstance(results_dirs, str) else list(results_dirs)
     if bootstrap.reps < 1:
         raise UsageError(f"--bootstrap-reps {bootstrap.reps} is not a number of replications; use e.g. --bootstrap-reps 2000")
-    trials = load_trials(results_dir)
+    if out is None and len(dirs) > 1:
+        raise UsageError(f"{len(dirs)} results directories have no one default output directory; give --out DIR")
+    trials = [trial for directory in dirs for trial in load_trials(directory)]
+    if len({t.path.resolve() for t in trials}) < len(trials):
+        raise UsageError(f"the results directories {' '.join(dirs)} hold some trials twice (one lies inside another); "
+                         "give each experiment directory once")
     parts = task_set_results(trials, metric, marks)
     reported = {t.path for part in parts for seeds in part.methods.values() for t in seeds}
     analysis = analyse_checkpoint(checkpoint) if checkpoint else None
 
     stats = [task_set_statistics(part, bootstrap) for part in parts]
-    out_dir = Path(out).expanduser() if out else Path(results_dir).expanduser() / "report"
+    out_dir = Path(out).expanduser() if out else Path(dirs[0]).expanduser() / "report"
     out_dir.mkdir(parents=True, exist_ok=True)
-    summary = summary_text(title or f"Report: {results_dir}", parts, stats, bootstrap, [t for t in trials if t.path not in reported], analysis)
+    summary = summary_text(title or f"Report: {', '.join(dirs)}", parts, stats, bootstrap, [t for t in trials if t.path not in reported], analysis)
     files = write_figures(parts, stats, bootstrap, analysis, out_dir)
     (out_dir / "aggregates.json").write_text(json.dumps(statistics_json(parts, stats, bootstrap), indent=1))
     (out_dir / "summary.md").write_text(summary)
