@@ -15,8 +15,10 @@ import shlex
 import sys
 from pathlib import Path
 
-from rllib_moore import spec as spec_lib
 from rllib_moore.errors import UsageError
+
+# Each command imports what it needs when it runs: `rllib report` and `rllib list` start without
+# the algorithms (spec.py imports them), Ray and Tune, and a bad path's error comes at once.
 
 
 # ---------------------------------------------------------------------------------------
@@ -25,6 +27,8 @@ from rllib_moore.errors import UsageError
 
 def train(args: argparse.Namespace) -> int:
     """Runs the experiments of a YAML file with Ray Tune."""
+    from rllib_moore import spec as spec_lib
+
     overrides = spec_lib.Overrides(
         config=spec_lib.parse_json_object("--config", args.config, '{"seed": 1}') if args.config is not None else None,
         stop=spec_lib.parse_json_object("--stop", args.stop, '{"training_iteration": 2}') if args.stop is not None else None,
@@ -143,6 +147,8 @@ def checkpoint_config(spec: dict, args: argparse.Namespace):
 
 def checkpoint_kwargs(spec: dict, args: argparse.Namespace) -> dict:
     """The experiment's checkpoint_config (RLlib's old names accepted), the command line's flags on top."""
+    from rllib_moore import spec as spec_lib
+
     given = spec_lib.checkpoint_config_kwargs(spec)
     if args.checkpoint_freq:
         given["checkpoint_frequency"] = args.checkpoint_freq
@@ -160,6 +166,8 @@ STARTED_AS_FILE = "started_as.json"
 def started_as(spec: dict, args: argparse.Namespace) -> dict:
     """What Tune keeps of an experiment from its first start and a resume cannot change: its
     trials' configs, stop criteria, checkpointing, concurrency (as JSON holds them)."""
+    from rllib_moore import spec as spec_lib
+
     return json.loads(json.dumps({
         "run": spec["run"],
         "config": spec_lib.config_with_run_options(spec, local_mode=args.local_mode, num_gpus=args.ray_num_gpus),

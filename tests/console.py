@@ -17,3 +17,29 @@ def rllib(*args: str, cwd: Path, timeout: float = 600) -> subprocess.CompletedPr
     """`rllib ARGS` in cwd, its output captured (uv's runtime env off: Ray would start workers through uv)."""
     env = {**os.environ, "RAY_ENABLE_UV_RUN_RUNTIME_ENV": "0"}
     return subprocess.run([RLLIB, *args], cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env)
+
+
+def rllib_main(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    """`rllib ARGS` through the console script's own function, rllib_moore.cli.main, in this process:
+    the same code without the ~6 s of a new Python importing Ray and torch. For bad input that is
+    refused before Ray starts; each test of such input also runs one case through `rllib` itself,
+    where a stray log line on stderr would show (logging's handlers here write past the capture)."""
+    import contextlib
+    import io
+
+    from rllib_moore import cli
+
+    stdout, stderr, before = io.StringIO(), io.StringIO(), Path.cwd()
+    environ = dict(os.environ)  # main() sets Ray's output variables
+    try:
+        os.chdir(cwd)
+        with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+            try:
+                code = cli.main(list(args))
+            except SystemExit as exit_:  # argparse's own usage errors
+                code = exit_.code
+    finally:
+        os.chdir(before)
+        os.environ.clear()
+        os.environ.update(environ)
+    return subprocess.CompletedProcess(["rllib", *args], code, stdout.getvalue(), stderr.getvalue())

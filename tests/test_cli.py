@@ -7,7 +7,7 @@ import shutil
 
 import pytest
 
-from console import MT3, ROOT, rllib
+from console import MT3, ROOT, rllib, rllib_main
 
 
 # The options of the trained fixture's run, which a --resume of it must repeat.
@@ -112,7 +112,9 @@ def test_bad_experiment_file(tmp_path, name):
     text, message = BAD_YAML[name]
     if text is not None:
         (tmp_path / name).write_text(text)
-    out = rllib("train", "file", name, "--storage-path", str(tmp_path / "results"), cwd=tmp_path, timeout=120)
+    args = ("train", "file", name, "--storage-path", str(tmp_path / "results"))
+    # One through the `rllib` command itself, the others through its main() (console.py's rllib_main).
+    out = rllib(*args, cwd=tmp_path, timeout=120) if name == "method.yaml" else rllib_main(*args, cwd=tmp_path)
     assert out.returncode == 2, out.stderr
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("rllib: error:"), out.stderr
@@ -135,8 +137,14 @@ def test_bad_experiment_file(tmp_path, name):
     ],
 )
 def test_bad_command_line(tmp_path, args, message):
-    out = rllib(*args, "--storage-path", str(tmp_path / "r"), cwd=tmp_path, timeout=120) if args[0] == "train" \
-        else rllib(*args, cwd=tmp_path, timeout=120)
+    # train's are refused before Ray starts: through main() (console.py's rllib_main), but the first
+    # through the `rllib` command itself; evaluate's through the command.
+    if args[0] != "train":
+        out = rllib(*args, cwd=tmp_path, timeout=120)
+    elif "{not json" in args:
+        out = rllib(*args, "--storage-path", str(tmp_path / "r"), cwd=tmp_path, timeout=120)
+    else:
+        out = rllib_main(*args, "--storage-path", str(tmp_path / "r"), cwd=tmp_path)
     assert out.returncode == 2, out.stderr
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], out.stderr

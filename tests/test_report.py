@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 from scipy import stats
-from console import RLLIB, rllib
+from console import RLLIB, rllib, rllib_main
 
 from rllib_moore.analysis.report import common_grid
 from rllib_moore.analysis.statistics import Bootstrap
@@ -201,7 +201,9 @@ def test_checkpoint_pca_and_expert_cosine(sweep, moore_report):
 def test_bad_input(sweep, tmp_path, args, fragments):
     (tmp_path / "empty").mkdir()
     args = [str(sweep) if a == "SWEEP" else a for a in args]
-    out = rllib("report", *args, "--out", str(tmp_path / "out"), cwd=tmp_path, timeout=120)
+    # One through the `rllib` command itself, the others through its main() (console.py's rllib_main).
+    args = ["report", *args, "--out", str(tmp_path / "out")]
+    out = rllib(*args, cwd=tmp_path, timeout=120) if "no/such/dir" in args else rllib_main(*args, cwd=tmp_path)
     assert out.returncode == 2, out.stderr
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("rllib: error:"), out.stderr

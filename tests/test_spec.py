@@ -14,7 +14,7 @@ from rllib_moore.errors import UsageError
 from rllib_moore.rules import SettingError
 from rllib_moore.spec import Overrides, expand_grid, load_experiments
 
-from console import rllib
+from console import rllib, rllib_main
 
 ROOT = Path(__file__).resolve().parents[1]
 MT3 = yaml.safe_load((ROOT / "tuned_examples" / "minigrid_mt3_moore.yaml").read_text())
@@ -114,10 +114,12 @@ CLI_CASES = ["model_config typo", "env_config typo", "empty task list", "empty g
 
 
 def test_bad_specs_exit_2_through_the_command_line_and_write_nothing(tmp_path):
-    for case in CLI_CASES:
+    for i, case in enumerate(CLI_CASES):
         base, edit, message = BAD_SPECS[case]
         (tmp_path / "exp.yaml").write_text(yaml.safe_dump(edited(base, edit)))
-        out = rllib("train", "file", "exp.yaml", "--storage-path", str(tmp_path / "results"), cwd=tmp_path, timeout=120)
+        args = ("train", "file", "exp.yaml", "--storage-path", str(tmp_path / "results"))
+        # The first through the `rllib` command itself, the others through its main() (console.py).
+        out = rllib(*args, cwd=tmp_path, timeout=120) if i == 0 else rllib_main(*args, cwd=tmp_path)
         lines = out.stderr.strip().splitlines()
         assert out.returncode == 2, (case, out.stderr[-2000:])
         assert len(lines) == 1 and lines[0].startswith("rllib: error: experiment ") and message in lines[0], (case, out.stderr)
