@@ -25,6 +25,24 @@ def trained(tmp_path_factory) -> dict:
     return {"work": work, "stdout": out.stdout, "checkpoint": checkpoints[-1]}
 
 
+def test_a_trial_records_its_provenance(trained):
+    """The real run writes provenance.json beside result.json: one record, of this checkout."""
+    import subprocess
+
+    from rllib_moore.provenance import PACKAGES, PROVENANCE_FILE, git_commit, machine, package_versions
+
+    trial = trained["checkpoint"].parent
+    (record,) = json.loads((trial / PROVENANCE_FILE).read_text())
+    assert record["packages"] == package_versions() and set(record["packages"]) == set(PACKAGES)
+    assert record["machine"] == machine()
+    assert record["git"] == git_commit()  # the trial's process runs the same checkout
+    if (ROOT / ".git").exists() and shutil.which("git"):
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True)
+        assert record["git"]["commit"] == head.stdout.strip()
+    # The results themselves are unchanged: no provenance columns in progress.csv.
+    assert "provenance" not in (trial / "progress.csv").read_text().splitlines()[0]
+
+
 def test_train_file_runs_one_iteration(trained):
     trial_dir = trained["checkpoint"].parent
     result = json.loads((trial_dir / "result.json").read_text().splitlines()[-1])

@@ -10,7 +10,6 @@ import re
 import shlex
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -26,10 +25,6 @@ from rllib_moore.provenance import PACKAGES, PROVENANCE_FILE, git_commit, packag
 
 ROOT = Path(__file__).resolve().parents[1]
 PROVENANCE_PY = ROOT / "rllib_moore" / "provenance.py"
-RLLIB = shutil.which("rllib") or str(Path(sys.executable).with_name("rllib"))
-TINY = {"steps_per_task": 16, "minibatch_size_per_task": 16, "eval_episodes_per_task": 1,
-        "evaluation_num_env_runners": 0, "evaluation_parallel_to_training": False}
-
 
 def constraints() -> dict[str, str]:
     """name (normalised) -> version of every `name==version` line of constraints.txt."""
@@ -132,26 +127,6 @@ def test_record_provenance_appends_one_record_per_start(tmp_path):
     assert len(records) == 2
     assert records[0]["packages"] == package_versions() and records[0]["git"] == git_commit()
     assert records[0]["machine"]["cores"] == os.cpu_count() and records[0]["machine"]["cpu"]
-
-
-def test_a_trial_records_its_provenance(tmp_path):
-    """A real one-iteration `rllib train file` run writes provenance.json beside result.json."""
-    env = {**os.environ, "RAY_ENABLE_UV_RUN_RUNTIME_ENV": "0"}
-    args = [RLLIB, "train", "file", str(ROOT / "tuned_examples" / "minigrid_mt3_moore.yaml"), "--local-mode",
-            "--stop", '{"training_iteration": 1}', "--config", json.dumps(TINY),
-            "--storage-path", str(tmp_path / "results"), "--ray-num-cpus", "2"]
-    out = subprocess.run(args, cwd=tmp_path, capture_output=True, text=True, timeout=600, env=env)
-    assert out.returncode == 0, out.stderr[-3000:]
-    (trial,) = [p.parent for p in (tmp_path / "results").glob("minigrid-mt3-moore/*/result.json")]
-    (record,) = json.loads((trial / PROVENANCE_FILE).read_text())
-    assert record["packages"] == package_versions()
-    assert set(record["packages"]) == set(PACKAGES)
-    assert record["git"] == git_commit()  # the trial's process runs the same checkout
-    if (ROOT / ".git").exists() and shutil.which("git"):
-        assert record["git"]["commit"] == git("rev-parse", "HEAD", cwd=ROOT)
-    # The results themselves are unchanged: no provenance columns in progress.csv.
-    assert "provenance" not in (trial / "progress.csv").read_text().splitlines()[0]
-    assert json.loads((trial / "result.json").read_text().splitlines()[-1])["training_iteration"] == 1
 
 
 def test_every_benchmark_json_records_provenance():
