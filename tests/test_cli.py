@@ -155,14 +155,11 @@ def test_bad_experiment_file(tmp_path, name):
     ],
 )
 def test_bad_command_line(tmp_path, args, message):
-    # train's are refused before Ray starts: through main() (console.py's rllib_main), but the first
-    # through the `rllib` command itself; evaluate's through the command.
-    if args[0] != "train":
-        out = rllib(*args, cwd=tmp_path, timeout=120)
-    elif "{not json" in args:
-        out = rllib(*args, "--storage-path", str(tmp_path / "r"), cwd=tmp_path, timeout=120)
-    else:
-        out = rllib_main(*args, "--storage-path", str(tmp_path / "r"), cwd=tmp_path)
+    # All are refused before Ray starts: through main() (console.py's rllib_main), but the first of
+    # each command through the `rllib` command itself.
+    args = [*args, "--storage-path", str(tmp_path / "r")] if args[0] == "train" else list(args)
+    through_the_command = "{not json" in args or "no/such/checkpoint" in args
+    out = rllib(*args, cwd=tmp_path, timeout=120) if through_the_command else rllib_main(*args, cwd=tmp_path)
     assert out.returncode == 2, out.stderr
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], out.stderr
