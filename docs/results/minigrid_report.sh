@@ -1,8 +1,7 @@
 #!/usr/bin/env bash
 # Issue 21's MiniGrid reports (docs/results/README.md) from the experiment directories of
-# `rllib train file` sweeps: copies each trial's small files (params.json, result.json,
-# final_evaluation.json, provenance.json; no checkpoints) into one tree, runs `rllib report` on it and
-# keeps the tree as OUT/trials.tar.xz (about 45 kB a trial): the report can be remade from the repo,
+# `rllib train file` sweeps: copies each finished trial's small files (copy_trials.sh) into one
+# tree, runs `rllib report` on it and keeps the tree as OUT/trials.tar.xz (about 45 kB a trial): the report can be remade from the repo,
 # `tar -xJf OUT/trials.tar.xz -C DIR && rllib report DIR/runs ...`, when the runs' machine is gone.
 #   bash docs/results/minigrid_report.sh OUT MARKS EXPERIMENT_DIR...
 # e.g. the MT3 -> MT5 transfer on the novel tasks (STORAGE: the sweep's --storage-path):
@@ -15,17 +14,8 @@ shift 2
 [ $# -gt 0 ] || { echo "give at least one experiment directory, e.g. STORAGE/mt5-comparison" >&2; exit 2; }
 runs=$(mktemp -d)/runs
 title="Report: $*"  # the experiment directories, not the temporary copy
-for experiment in "$@"; do
-    [ -d "$experiment" ] || { echo "no experiment directory '$experiment'; give <storage>/<experiment> of the sweep" >&2; exit 2; }
-    for trial in "$experiment"/*/; do
-        [ -f "$trial/result.json" ] || continue
-        copy=$runs/$(basename "$experiment")/$(basename "$trial")
-        mkdir -p "$copy"
-        for f in params.json result.json final_evaluation.json provenance.json; do
-            if [ -f "$trial/$f" ]; then cp "$trial/$f" "$copy/"; fi
-        done
-    done
-done
+n=$(bash "$(dirname "$0")/copy_trials.sh" "$runs" "$@")
+[ "$n" -gt 0 ] || { echo "no finished trial (one with final_evaluation.json) in $*; nothing to report" >&2; exit 2; }
 mkdir -p "$out" && rm -f "$out"/*.png "$out/summary.md" "$out/aggregates.json"  # the report's files; README.md stays
 tar -C "$(dirname "$runs")" -cJf "$out/trials.tar.xz" runs
 .venv/bin/rllib report "$runs" --out "$out" --marks "$marks" --bootstrap-reps 2000 --bootstrap-seed 0 \

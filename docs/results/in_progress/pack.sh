@@ -9,15 +9,8 @@ for storage in "$@"; do
     [ -d "$storage" ] || { echo "no storage directory '$storage'; give a sweep's --storage-path" >&2; exit 2; }
     name=$(basename "$storage")
     tree=$(mktemp -d)/$name
-    for trial in "$storage"/*/*/; do
-        [ -f "$trial/final_evaluation.json" ] || continue
-        dest=$tree/$(basename "$(dirname "$trial")")/$(basename "$trial")
-        mkdir -p "$dest"
-        for f in params.json result.json final_evaluation.json provenance.json; do
-            if [ -f "$trial/$f" ]; then cp "$trial/$f" "$dest/"; fi
-        done
-    done
-    [ -d "$tree" ] || { echo "$name: no finished trial yet; nothing packed"; continue; }
+    n=$(bash "$here/../copy_trials.sh" "$tree" "$storage"/*/)
+    [ "$n" -gt 0 ] || { echo "$name: no finished trial yet; nothing packed"; continue; }
     tar -C "$(dirname "$tree")" -cJf "$here/$name.tar.xz" "$name"
-    echo "$name: $(find "$tree" -name result.json | wc -l) finished trials -> $here/$name.tar.xz"
+    echo "$name: $n finished trials -> $here/$name.tar.xz"
 done
