@@ -36,6 +36,7 @@ def test_a_trial_records_its_provenance(trained):
     assert record["packages"] == package_versions() and set(record["packages"]) == set(PACKAGES)
     assert record["machine"] == machine()
     assert record["git"] == git_commit()  # the trial's process runs the same checkout
+    assert record["learner_precision"] == "fp32"  # what the learner ran (MTPPO's default)
     if (ROOT / ".git").exists() and shutil.which("git"):
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True)
         assert record["git"]["commit"] == head.stdout.strip()

@@ -3,6 +3,8 @@ Gram-Schmidt's orthonormality under bf16, and the fp32 path unchanged by the set
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -189,13 +191,25 @@ def test_bf16_mtppo_iteration_trains():
         algo.stop()
 
 
-def test_rllib_report_tells_the_precisions_apart():
-    from rllib_moore.analysis.results import method_label
+def test_rllib_report_tells_the_precisions_apart_by_what_the_learner_ran():
+    from rllib_moore.analysis.results import Trial, method_label, method_labels, precision_ran
 
     model = {"model_config": {"method": "moore", "heads": "multi"}}
     assert method_label({**model, "learner_precision": "bf16"}) == "moore/multi+bf16"
     assert method_label({**model, "learner_precision": "fp32"}) == method_label(model) == "moore/multi"
-    assert method_label({**model, "learner_precision": "auto"}) == "moore/multi+auto"
+    assert method_label({**model, "learner_precision": "auto"}) == "moore/multi+auto"  # not recorded
+    auto = {**model, "learner_precision": "auto"}
+
+    def trial(name: str, *ran: str | None) -> Trial:
+        return Trial(Path(name), {**auto, "seed": len(name)}, [], [{"learner_precision": r} for r in ran])
+
+    # auto is labelled by what its learner ran (provenance.json), so seeds on bf16 hardware and
+    # seeds without it are never averaged together, and auto's fp32 seeds join explicit fp32's.
+    on_amx, on_avx2, resumed_elsewhere, old = trial("a", "bf16"), trial("bb", "fp32"), trial("ccc", "bf16", "fp32"), trial("dddd")
+    assert [precision_ran(t) for t in (on_amx, on_avx2, resumed_elsewhere, old)] == ["bf16", "fp32", None, None]
+    labels = method_labels([on_amx, on_avx2, resumed_elsewhere, old])
+    assert [labels[t.path] for t in (on_amx, on_avx2, resumed_elsewhere, old)] == [
+        "moore/multi+bf16", "moore/multi", "moore/multi+auto", "moore/multi+auto"]
 
 
 def test_compiled_mix_keeps_gram_schmidt_float32_under_bf16():

@@ -13,8 +13,9 @@ from rllib_moore.provenance import PROVENANCE_FILE, provenance
 PER_TASK = "per_task"
 
 
-def record_provenance(filesystem: pafs.FileSystem, trial_dir: str) -> None:
-    """Appends this process's provenance to <trial_dir>/provenance.json (one record per start)."""
+def record_provenance(filesystem: pafs.FileSystem, trial_dir: str, **run: object) -> None:
+    """Appends this process's provenance, plus `run`'s facts of this start, to
+    <trial_dir>/provenance.json (one record per start)."""
     path = f"{trial_dir}/{PROVENANCE_FILE}"
     records = []
     if filesystem.get_file_info(path).type != pafs.FileType.NotFound:
@@ -22,7 +23,7 @@ def record_provenance(filesystem: pafs.FileSystem, trial_dir: str) -> None:
             records = json.loads(f.read().decode())
     filesystem.create_dir(trial_dir, recursive=True)
     with filesystem.open_output_stream(path) as f:
-        f.write(json.dumps(records + [provenance()], indent=1).encode())
+        f.write(json.dumps(records + [{**provenance(), **run}], indent=1).encode())
 
 
 class PerTaskMetricsCallback(RLlibCallback):
@@ -33,10 +34,13 @@ class PerTaskMetricsCallback(RLlibCallback):
         self._task_names: list[str] | None = None
 
     def on_algorithm_init(self, *, algorithm, metrics_logger=None, **kwargs) -> None:
-        """In a Tune trial, records the package versions and git commit in the trial directory."""
+        """In a Tune trial, records the package versions, the git commit and the precision the
+        learners resolved (learner_precision auto: bf16 or fp32 by their hardware) in the trial directory."""
         storage = getattr(algorithm, "_storage", None)  # Tune's StorageContext; None outside Tune
         if storage is not None:
-            record_provenance(storage.storage_filesystem, storage.trial_fs_path)
+            ran = {r.get() for r in algorithm.learner_group.foreach_learner(lambda learner: learner.precision)}
+            record_provenance(storage.storage_filesystem, storage.trial_fs_path,
+                              learner_precision=ran.pop() if len(ran) == 1 else sorted(ran))
 
     def on_episode_end(self, *, episode, env_runner=None, metrics_logger=None, **kwargs) -> None:
         if metrics_logger is None or env_runner is None:

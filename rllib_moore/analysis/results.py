@@ -73,9 +73,11 @@ def method_of(config: dict) -> str:
     return current_name((config.get("model_config") or {}).get("method", NetworkConfig.method))
 
 
-def method_label(config: dict) -> str:
+def method_label(config: dict, precision_ran: str | None = None) -> str:
     """'moore/multi', plus '+transfer(<base experiment>)', '+pcgrad', '+cos' (its coefficient where
-    not 1: '+cos(0.5)') and '+bf16' when the config sets them."""
+    not 1: '+cos(0.5)') when the config sets them, and '+bf16' when the learner ran bf16:
+    `precision_ran` where the run recorded it, else the config's learner_precision ('+auto' where
+    that is auto: bf16 or fp32 by hardware the run did not record)."""
     from rllib_moore.modules.config import NetworkConfig
 
     model = config.get("model_config") or {}
@@ -87,10 +89,17 @@ def method_label(config: dict) -> str:
     cosine = config.get("cosine_loss_coeff") or 0
     if cosine > 0:
         label += "+cos" if cosine == 1 else f"+cos({cosine:g})"
-    precision = config.get("learner_precision")
-    if precision in ("bf16", "auto"):  # auto: bf16 or fp32 by the learner's hardware (provenance.json's cpu)
+    precision = precision_ran or config.get("learner_precision")
+    if precision in ("bf16", "auto"):
         label += f"+{precision}"
     return label
+
+
+def precision_ran(trial: Trial) -> str | None:
+    """The learner precision that every start of the trial ran (provenance.json: learner_precision),
+    None where a start did not record it or the starts differ."""
+    ran = [record.get("learner_precision") for record in trial.provenance]
+    return ran[0] if ran and isinstance(ran[0], str) and ran.count(ran[0]) == len(ran) else None
 
 
 def transfer_source(source: str | dict) -> str:
@@ -134,7 +143,7 @@ def method_labels(trials: list[Trial]) -> dict[Path, str]:
         own = values[trial.path]
         extra = "".join(f"+{key.removeprefix('model_config/')}={show(own.get(key))}"
                         for key in differing if own.get(key) != IGNORED)
-        return method_label(trial.config) + extra
+        return method_label(trial.config, precision_ran(trial)) + extra
 
     return {trial.path: label(trial) for trial in trials}
 

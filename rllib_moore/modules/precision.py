@@ -49,6 +49,8 @@ def resolve_precision(precision: str, device_type: str) -> str:
     bf16 on a device without bf16 hardware logs a warning (it runs many times slower)."""
     if precision not in PRECISION_CHOICES:
         raise ValueError(f"learner_precision={precision!r} is unknown; use one of {list(PRECISION_CHOICES)}")
+    if precision == "fp32":
+        return precision
     native = has_native_bf16(device_type)
     if precision == AUTO:
         return "bf16" if native else "fp32"
