@@ -375,7 +375,7 @@ def format_parameter_counts() -> str:
         spaces = _spaces(env, like)
         for name, model_config in rows.items():
             actor, critics = parameter_counts(algorithm, env, model_config, spaces)
-            size = _network_size(NetworkConfig.from_model_config(model_config))
+            size = _network_size(NetworkConfig.from_model_config(model_config, tuple(METHOD_BUILDERS)))
             lines.append(f"  {env:<20} {name:<14} {size:>5} {actor:>11,} {critics:>11,} {actor + critics:>11,}")
     return "\n".join(lines)
 

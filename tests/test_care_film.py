@@ -12,9 +12,8 @@ from ray.rllib.core.columns import Columns
 from rllib_moore.algorithms import MTPPOConfig, MTSACConfig
 from rllib_moore.envs import get_task_set
 from rllib_moore.modules.care import CareNetwork
-from rllib_moore.modules.config import check_model_config
 from rllib_moore.modules.film import FilmNetwork
-from rllib_moore.modules.methods import NetworkSpec, build_method
+from rllib_moore.modules.methods import NetworkSpec, build_method, check_model_config
 from rllib_moore.rules import SettingError
 
 METHODS = ("care", "film")

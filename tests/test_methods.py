@@ -12,9 +12,9 @@ from ray.rllib.core.rl_module.rl_module import RLModule, RLModuleSpec
 from torch import nn
 
 from rllib_moore.cli import main
-from rllib_moore.modules.config import NetworkConfig, check_model_config, check_num_experts
+from rllib_moore.modules.config import NetworkConfig, check_num_experts
 from rllib_moore.modules.experts import representation_size
-from rllib_moore.modules.methods import METHOD_BUILDERS, NetworkSpec, register_method
+from rllib_moore.modules.methods import METHOD_BUILDERS, NetworkSpec, check_model_config, register_method
 from rllib_moore.modules.ppo_module import MoorePPOTorchRLModule
 from rllib_moore.modules.sac_module import MooreSACTorchRLModule
 from rllib_moore.modules.transfer import shared_parameters

@@ -15,12 +15,11 @@ from ray.rllib.core import DEFAULT_MODULE_ID
 from rllib_moore.algorithms import MTPPOConfig, MTSACConfig
 from rllib_moore.algorithms.paco_maskout import MASKED_TASKS, PACO_NETWORKS, diverged_tasks
 from rllib_moore.envs import TASK_ID, get_task_set
-from rllib_moore.rules import SettingError
-from rllib_moore.modules.config import check_model_config
-from rllib_moore.modules.methods import NetworkSpec, build_method
+from rllib_moore.modules.methods import NetworkSpec, build_method, check_model_config
 from rllib_moore.modules.paco import PaCoNetwork, build_template
 from rllib_moore.modules.ppo_module import MoorePPOTorchRLModule
 from rllib_moore.modules.sac_module import MooreSACTorchRLModule
+from rllib_moore.rules import SettingError
 
 B, MT10, OBS_DIM, ACT_DIM, NUM_ACTIONS = 7, 10, 39, 4, 7
 

@@ -10,8 +10,7 @@ from ray.rllib.core.columns import Columns
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
 from rllib_moore.algorithms import MTPPOConfig
-from rllib_moore.modules.config import check_model_config
-from rllib_moore.modules.methods import NetworkSpec, build_method
+from rllib_moore.modules.methods import NetworkSpec, build_method, check_model_config
 from rllib_moore.modules.ppo_module import MoorePPOTorchRLModule
 from rllib_moore.modules.sac_module import MooreSACTorchRLModule
 from rllib_moore.modules.soft_modules import SoftModulesNetwork

@@ -20,8 +20,9 @@ from ray._common.deprecation import DEPRECATED_VALUE
 
 from rllib_moore.algorithms.paco_maskout import RESET_METHODS
 from rllib_moore.envs.multitask import check_env_config, env_config_rules, task_set_of
-from rllib_moore.modules.config import check_model_config, check_num_experts
+from rllib_moore.modules.config import check_num_experts
 from rllib_moore.modules.experts import representation_size
+from rllib_moore.modules.methods import check_model_config
 from rllib_moore.modules.precision import PRECISION_CHOICES
 from rllib_moore.rules import (
     BOOL, MAPPING, NON_NEGATIVE, NONE, POSITIVE, STRING, Rule, SettingError, check_value, choice, integer, number,

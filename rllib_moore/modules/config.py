@@ -55,12 +55,13 @@ class NetworkConfig:
     task_embeddings_file: str | None = None  # CARE / FiLM: a .npy or .json [num_tasks, e_file] of fixed task embeddings (frozen)
 
     @classmethod
-    def from_model_config(cls, model_config: dict) -> "NetworkConfig":
-        """The network settings of an RLModule's model_config, checked; keys the algorithm
-        itself adds (RLlib's `twin_q`, `vf_share_layers`) are left to it."""
+    def from_model_config(cls, model_config: dict, methods: tuple[str, ...] = METHODS) -> "NetworkConfig":
+        """The network settings of an RLModule's model_config, checked, its method one of `methods`
+        (modules/methods.py's registered_methods() for plugins'); keys the algorithm itself adds
+        (RLlib's `twin_q`, `vf_share_layers`) are left to it."""
         known = {f.name for f in fields(cls)}
         given = {k: v for k, v in dict(model_config or {}).items() if k in known}
-        check_settings(given, model_config_rules(), "model_config")
+        check_settings(given, {**MODEL_CONFIG_RULES, "method": method_rule(methods)}, "model_config")
         given.update({k: tuple(given[k]) for k in ("expert_hidden", "head_hidden", "routing_hidden", "embedding_hidden") if isinstance(given.get(k), list)})
         cfg = cls(**given)
         if cfg.method in METHOD_ALIASES:
@@ -89,8 +90,13 @@ def canonical_method(method: str) -> str:
     return method
 
 
+def method_rule(methods: tuple[str, ...]) -> Rule:
+    """model_config.method: one of `methods`; the deprecated aliases are read, not offered."""
+    return Rule(choice(*methods).expect, choice(*methods, *METHOD_ALIASES).test, methods)
+
+
 MODEL_CONFIG_RULES: dict[str, Rule] = {
-    "method": Rule(choice(*METHODS).expect, choice(*METHODS, *METHOD_ALIASES).test, METHODS),  # aliases read, not offered
+    "method": method_rule(METHODS),  # the built-in methods; modules/methods.py checks every registered one
     "num_experts": integer(1),
     "heads": choice(*HEAD_KINDS),
     "expert_hidden": Rule("a non-empty list of integers >= 1", list_of(integer(1)).test),
@@ -113,26 +119,6 @@ MODEL_CONFIG_RULES: dict[str, Rule] = {
     "task_embeddings_file": STRING | NONE,
 }
 assert set(MODEL_CONFIG_RULES) == {f.name for f in fields(NetworkConfig)}, "every network setting has its rule"
-
-
-def registered_methods() -> tuple[str, ...]:
-    """Every method `model_config.method` accepts: the names of modules/methods.py's METHOD_BUILDERS."""
-    from rllib_moore.modules.methods import METHOD_BUILDERS  # read at check time: the builders import this module
-    return tuple(METHOD_BUILDERS)
-
-
-def model_config_rules() -> dict[str, Rule]:
-    """MODEL_CONFIG_RULES with the method rule of every registered method (built-in or registered later)."""
-    methods = registered_methods()
-    return {**MODEL_CONFIG_RULES, "method": Rule(choice(*methods).expect, choice(*methods, *METHOD_ALIASES).test, methods)}
-
-
-def check_model_config(model_config: dict, place: str = "model_config") -> NetworkConfig:
-    """The user's model_config checked: unknown keys (with a "did you mean"), types, ranges."""
-    if not isinstance(model_config, dict):
-        raise SettingError(f"{place}: {model_config!r} is invalid; use a mapping of network settings ({', '.join(MODEL_CONFIG_RULES)})")
-    check_settings(model_config, model_config_rules(), place)
-    return NetworkConfig.from_model_config(model_config)
 
 
 def check_num_experts(cfg: NetworkConfig, representation_size: int) -> None:

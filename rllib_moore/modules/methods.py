@@ -16,13 +16,13 @@ from typing import Callable
 from torch import nn
 
 from rllib_moore.modules.care import build_care
-from rllib_moore.modules.config import NetworkConfig, NetworkSpec
+from rllib_moore.modules.config import MODEL_CONFIG_RULES, NetworkConfig, NetworkSpec, method_rule
 from rllib_moore.modules.experts import build_experts
 from rllib_moore.modules.fast_paths import build_network
 from rllib_moore.modules.film import build_film
 from rllib_moore.modules.paco import build_paco
 from rllib_moore.modules.soft_modules import build_soft_modules
-from rllib_moore.rules import SettingError
+from rllib_moore.rules import Rule, SettingError, check_settings
 
 
 MethodBuilder = Callable[[NetworkSpec, NetworkConfig], nn.Module]
@@ -58,3 +58,22 @@ def register_method(name: str, builder: MethodBuilder) -> None:
 def build_method(spec: NetworkSpec, cfg: NetworkConfig) -> nn.Module:
     """The network of cfg.method for spec: forward(x, task_id) -> [B, spec.out_dim]."""
     return METHOD_BUILDERS[cfg.method](spec, cfg)
+
+
+def registered_methods() -> tuple[str, ...]:
+    """Every method `model_config.method` accepts: the names of METHOD_BUILDERS (at check time: a
+    plugin's register_method counts)."""
+    return tuple(METHOD_BUILDERS)
+
+
+def model_config_rules() -> dict[str, Rule]:
+    """MODEL_CONFIG_RULES with the method rule of every registered method (built-in or registered later)."""
+    return {**MODEL_CONFIG_RULES, "method": method_rule(registered_methods())}
+
+
+def check_model_config(model_config: dict, place: str = "model_config") -> NetworkConfig:
+    """The user's model_config checked: unknown keys (with a "did you mean"), types, ranges."""
+    if not isinstance(model_config, dict):
+        raise SettingError(f"{place}: {model_config!r} is invalid; use a mapping of network settings ({', '.join(MODEL_CONFIG_RULES)})")
+    check_settings(model_config, model_config_rules(), place)
+    return NetworkConfig.from_model_config(model_config, registered_methods())

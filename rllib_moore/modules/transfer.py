@@ -23,6 +23,7 @@ from ray.rllib.core.rl_module.rl_module import RLModule
 
 from rllib_moore.envs.multitask import OBS
 from rllib_moore.modules.config import NetworkConfig
+from rllib_moore.modules.methods import registered_methods
 
 MODULE_PATH = ("learner_group", "learner", "rl_module", "default_policy")  # the RLModule in an algorithm checkpoint
 CTOR_FILE = "class_and_ctor_args.pkl"  # what RLlib writes beside every saved component
@@ -48,7 +49,7 @@ def shared_parameters(network: torch.nn.Module, method: str) -> dict[str, torch.
 
 def method_of(module: torch.nn.Module) -> str:
     """The model_config.method a module was built with."""
-    return NetworkConfig.from_model_config(module.model_config or {}).method
+    return NetworkConfig.from_model_config(module.model_config or {}, registered_methods()).method
 
 
 def load_frozen_experts(module: torch.nn.Module, checkpoint: str) -> None:
@@ -124,4 +125,4 @@ def check_transferable(source: torch.nn.Module, target: torch.nn.Module, checkpo
                 raise ValueError(
                     f"transfer_from: {checkpoint}'s {name} {part} do not fit ({key}: {got} vs "
                     f"{tuple(value.shape)}); use the base run's network settings (method {src_method}, "
-                    f"num_experts {NetworkConfig.from_model_config(source.model_config or {}).k}, the same widths)")
+                    f"num_experts {NetworkConfig.from_model_config(source.model_config or {}, registered_methods()).k}, the same widths)")
