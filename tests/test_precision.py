@@ -206,7 +206,7 @@ def test_rllib_report_tells_the_precisions_apart_by_what_the_learner_ran():
     # auto is labelled by what its learner ran (provenance.json), so seeds on bf16 hardware and
     # seeds without it are never averaged together, and auto's fp32 seeds join explicit fp32's.
     on_amx, on_avx2, resumed_elsewhere, old = trial("a", "bf16"), trial("bb", "fp32"), trial("ccc", "bf16", "fp32"), trial("dddd")
-    assert [precision_ran(t) for t in (on_amx, on_avx2, resumed_elsewhere, old)] == ["bf16", "fp32", None, None]
+    assert [precision_ran(t.provenance) for t in (on_amx, on_avx2, resumed_elsewhere, old)] == ["bf16", "fp32", None, None]
     labels = method_labels([on_amx, on_avx2, resumed_elsewhere, old])
     assert [labels[t.path] for t in (on_amx, on_avx2, resumed_elsewhere, old)] == [
         "moore/multi+bf16", "moore/multi", "moore/multi+auto", "moore/multi+auto"]

@@ -185,6 +185,20 @@ def test_checkpoint_pca_and_expert_cosine(sweep, moore_report):
     assert moe_cos > 1e-3 and moe_cos > moore_cos
 
 
+def test_checkpoint_section_labels_the_precision_its_trial_recorded(sweep, tmp_path):
+    """A checkpoint's method says what its trial's learners ran (provenance.json), as the curves do."""
+    import shutil
+
+    from rllib_moore.analysis.report import analyse_checkpoint
+
+    trial = checkpoint_of(sweep, "moore").parent
+    copy = tmp_path / trial.name
+    shutil.copytree(trial, copy)
+    assert analyse_checkpoint(str(copy / checkpoint_of(sweep, "moore").name)).method == "moore/multi"
+    (copy / "provenance.json").write_text(json.dumps([{"learner_precision": "bf16"}]))
+    assert analyse_checkpoint(str(copy / checkpoint_of(sweep, "moore").name)).method == "moore/multi+bf16"
+
+
 @pytest.mark.parametrize(
     "args, fragments",
     [

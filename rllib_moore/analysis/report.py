@@ -24,6 +24,8 @@ from rllib_moore.analysis.results import (
     load_trials,
     method_label,
     per_task_keys,
+    precision_ran,
+    read_provenance,
 )
 from rllib_moore.analysis.statistics import CONFIDENCE, RLIABLE_VERSION, Bootstrap, Interval
 from rllib_moore.errors import UsageError
@@ -495,13 +497,16 @@ def analyse_checkpoint(path: str) -> CheckpointAnalysis:
     """The task-weight PCA and the experts' mean |cosine| of a checkpoint's actor."""
     from rllib_moore.checkpoints import load_policy
 
-    policy = load_policy(Path(path).expanduser().absolute())  # RLlib reads a relative path as a bad URI
+    checkpoint = Path(path).expanduser().absolute()  # RLlib reads a relative path as a bad URI
+    policy = load_policy(checkpoint)
     actor, task_set, config = policy.module.actor, policy.task_set, policy.config
     obs, task_ids = collect_observations(task_set)
     pca = task_weight_pca(actor)
+    trial_dir = next((p.parent for p in (checkpoint, *checkpoint.parents) if p.name.startswith("checkpoint_")), None)
     label = method_label({"model_config": config.model_config, "pcgrad": getattr(config, "pcgrad", False),
                           "cosine_loss_coeff": getattr(config, "cosine_loss_coeff", 0),
-                          "learner_precision": getattr(config, "learner_precision", None)})
+                          "learner_precision": getattr(config, "learner_precision", None)},
+                         precision_ran(read_provenance(trial_dir)) if trial_dir else None)  # a Tune trial's checkpoint_N
     return CheckpointAnalysis(
         path=str(path), env=str(config.env), method=label, tasks=task_set.task_names,
         num_experts=actor.cfg.k, num_observations=len(obs), mean_abs_cosine=mean_abs_cosine(actor, obs, task_ids),

@@ -95,10 +95,10 @@ def method_label(config: dict, precision_ran: str | None = None) -> str:
     return label
 
 
-def precision_ran(trial: Trial) -> str | None:
-    """The learner precision that every start of the trial ran (provenance.json: learner_precision),
-    None where a start did not record it or the starts differ."""
-    ran = [record.get("learner_precision") for record in trial.provenance]
+def precision_ran(provenance: list[dict]) -> str | None:
+    """The learner precision that every start of a trial ran (its provenance.json's records:
+    learner_precision), None where a start did not record it or the starts differ."""
+    ran = [record.get("learner_precision") for record in provenance]
     return ran[0] if ran and isinstance(ran[0], str) and ran.count(ran[0]) == len(ran) else None
 
 
@@ -143,7 +143,7 @@ def method_labels(trials: list[Trial]) -> dict[Path, str]:
         own = values[trial.path]
         extra = "".join(f"+{key.removeprefix('model_config/')}={show(own.get(key))}"
                         for key in differing if own.get(key) != IGNORED)
-        return method_label(trial.config, precision_ran(trial)) + extra
+        return method_label(trial.config, precision_ran(trial.provenance)) + extra
 
     return {trial.path: label(trial) for trial in trials}
 
@@ -180,6 +180,12 @@ def read_rows(result_file: Path) -> list[dict]:
     return [by_iteration[i] for i in sorted(by_iteration)]
 
 
+def read_provenance(trial_dir: Path) -> list[dict]:
+    """A trial directory's provenance.json records (one per start); [] where it has none."""
+    record = trial_dir / PROVENANCE_FILE
+    return json.loads(record.read_text()) if record.is_file() else []
+
+
 def load_trials(results_dir: str | Path) -> list[Trial]:
     """Every trial under an experiment directory (or a storage directory of experiments)."""
     root = Path(results_dir).expanduser()
@@ -195,9 +201,7 @@ def load_trials(results_dir: str | Path) -> list[Trial]:
         if rows and final.is_file():
             rows.append(flatten(json.loads(final.read_text())))
         if rows:
-            record = result_file.with_name(PROVENANCE_FILE)
-            provenance = json.loads(record.read_text()) if record.is_file() else []
-            trials.append(Trial(result_file.parent, json.loads(params.read_text()), rows, provenance))
+            trials.append(Trial(result_file.parent, json.loads(params.read_text()), rows, read_provenance(result_file.parent)))
     if not trials:
         raise UsageError(f"'{results_dir}' holds no result.json with results; pass an experiment directory written by `rllib train file` (e.g. ray_results/<experiment>)")
     return trials
