@@ -43,3 +43,26 @@ def rllib_main(*args: str, cwd: Path) -> subprocess.CompletedProcess:
         os.environ.clear()
         os.environ.update(environ)
     return subprocess.CompletedProcess(["rllib", *args], code, stdout.getvalue(), stderr.getvalue())
+
+
+def session_states(sid: int) -> dict[int, str]:
+    """{pid: state letter} of every process in session `sid`: a run started with start_new_session,
+    the CLI and every Ray process it started (Ray's workers leave the process group, not the session)."""
+    states = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()  # after "pid (comm)": state, ppid, pgrp, session, ...
+        except (OSError, IndexError):
+            continue  # the process ended
+        if int(fields[3]) == sid:
+            states[int(stat.parent.name)] = fields[0]
+    return states
+
+
+def signal_session(sid: int, sig: int) -> None:
+    """Sends `sig` to every process of session `sid`."""
+    for pid in session_states(sid):
+        try:
+            os.kill(pid, sig)
+        except ProcessLookupError:
+            pass

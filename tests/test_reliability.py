@@ -21,6 +21,7 @@ import ray.tune
 import torch
 
 import crashing_env  # tests/crashing_env.py: registers MiniGrid-CrashOnce-v0
+from console import session_states
 from test_resume import _assert_same_weights, _last_checkpoint_weights
 from rllib_moore.algorithms.env_runner import RECREATED_ENVS_SEED_STRIDE
 from rllib_moore.algorithms import MTPPOConfig
@@ -66,15 +67,7 @@ def _train_args(yaml_file: Path, storage: Path) -> list[str]:
 
 def _session_pids(sid: int) -> list[int]:
     """Live processes of session `sid` (the CLI, and the Ray processes it started)."""
-    pids = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[3]) == sid and fields[0] != "Z":  # fields: state, ppid, pgrp, session
-            pids.append(int(stat.parent.name))
-    return pids
+    return [pid for pid, state in session_states(sid).items() if state != "Z"]
 
 
 def _snapshot(exp_dir: Path) -> dict[str, tuple[str, int]]:

@@ -23,6 +23,7 @@ import pytest
 import torch
 from ray.rllib.algorithms.algorithm import Algorithm
 
+from console import session_states, signal_session
 from rllib_moore.algorithms import MTPPOConfig, MTSACConfig
 from rllib_moore.algorithms.mtsac import REPLAY_STATE_FILE, load_replay_file, save_atomically
 from rllib_moore.algorithms.replay import TaskBalancedReplay
@@ -306,33 +307,12 @@ def _kill_group(proc: subprocess.Popen, sig: int) -> None:
         pass
 
 
-def _session_states(proc: subprocess.Popen) -> dict[int, str]:
-    """The state letter of every process in proc's session (Ray's workers leave the process group, not the session)."""
-    states = {}
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()  # after "pid (comm)": state, ppid, pgrp, session, ...
-        except (OSError, IndexError):
-            continue  # the process ended
-        if int(fields[3]) == proc.pid:
-            states[int(stat.parent.name)] = fields[0]
-    return states
-
-
-def _signal_session(proc: subprocess.Popen, sig: int) -> None:
-    for pid in _session_states(proc):
-        try:
-            os.kill(pid, sig)
-        except ProcessLookupError:
-            pass
-
-
 def _wait_until_session_stopped(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
     """Returns once every process of proc's session is stopped: SIGSTOP lands asynchronously, and a
     process on the other core can go on writing (and rename its file) for a moment after the signal."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        if all(state in "tTZX" for state in _session_states(proc).values()):
+        if all(state in "tTZX" for state in session_states(proc.pid).values()):
             return
         time.sleep(0.001)
     raise AssertionError(f"the run's processes did not stop within {timeout_s} s of SIGSTOP")
@@ -354,7 +334,7 @@ def test_ctrl_c_stops_cleanly_says_how_to_resume_and_the_resumed_run_is_the_same
                 _kill_group(proc, signal.SIGINT)  # Ctrl-C: the terminal signals the whole group
         proc.wait(timeout=120)
     finally:
-        _signal_session(proc, signal.SIGKILL)
+        signal_session(proc.pid, signal.SIGKILL)
     output = "".join(lines)
     assert proc.returncode == 130, output[-3000:]
     hints = [line for line in lines if line.startswith("rllib: interrupted; resume with: ")]
@@ -393,17 +373,17 @@ def test_run_killed_while_writing_a_checkpoint_resumes_from_the_last_complete_on
             assert proc.poll() is None and time.monotonic() < deadline, (tmp_path / "killed.out").read_text()[-3000:]
             partial = [p for p in (tmp_path / "tmp").glob(f"*/{REPLAY_STATE_FILE}.tmp-*") if p not in tried]
             if partial:
-                _signal_session(proc, signal.SIGSTOP)  # the trial writes in a Ray worker, its own group
+                signal_session(proc.pid, signal.SIGSTOP)  # the trial writes in a Ray worker, its own group
                 _wait_until_session_stopped(proc)
                 if partial[0].exists() and not (partial[0].parent / REPLAY_STATE_FILE).exists():
                     break
                 tried.add(partial[0])
-                _signal_session(proc, signal.SIGCONT)
+                signal_session(proc.pid, signal.SIGCONT)
             time.sleep(0.002)
-        _signal_session(proc, signal.SIGKILL)
+        signal_session(proc.pid, signal.SIGKILL)
         proc.wait(timeout=30)
     finally:
-        _signal_session(proc, signal.SIGKILL)
+        signal_session(proc.pid, signal.SIGKILL)
     killed_in = partial[0].parent
     assert not (killed_in / REPLAY_STATE_FILE).exists()  # the kill came in the middle of the write
     resume_from = _recorded_checkpoint(exp_dir)
