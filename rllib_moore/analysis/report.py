@@ -26,6 +26,7 @@ from rllib_moore.analysis.results import (
     per_task_keys,
     precision_ran,
     read_provenance,
+    trial_dir_of_checkpoint,
 )
 from rllib_moore.analysis.statistics import CONFIDENCE, RLIABLE_VERSION, Bootstrap, Interval
 from rllib_moore.errors import UsageError
@@ -502,7 +503,7 @@ def analyse_checkpoint(path: str) -> CheckpointAnalysis:
     actor, task_set, config = policy.module.actor, policy.task_set, policy.config
     obs, task_ids = collect_observations(task_set)
     pca = task_weight_pca(actor)
-    trial_dir = next((p.parent for p in (checkpoint, *checkpoint.parents) if p.name.startswith("checkpoint_")), None)
+    trial_dir = trial_dir_of_checkpoint(checkpoint)
     label = method_label({"model_config": config.model_config, "pcgrad": getattr(config, "pcgrad", False),
                           "cosine_loss_coeff": getattr(config, "cosine_loss_coeff", 0),
                           "learner_precision": getattr(config, "learner_precision", None)},

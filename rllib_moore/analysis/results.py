@@ -107,9 +107,13 @@ def transfer_source(source: str | dict) -> str:
     <experiment>/<trial>/checkpoint_N[/...] -> <experiment>; any other path as it is."""
     if isinstance(source, dict):
         return str(source.get("experiment", source))
-    parts = Path(str(source)).parts
-    checkpoints = [i for i, part in enumerate(parts) if part.startswith("checkpoint_")]
-    return parts[checkpoints[-1] - 2] if checkpoints and checkpoints[-1] >= 2 else str(source)
+    trial_dir = trial_dir_of_checkpoint(Path(str(source)))
+    return trial_dir.parent.name if trial_dir is not None and trial_dir.parent.name else str(source)
+
+
+def trial_dir_of_checkpoint(path: Path) -> Path | None:
+    """The trial directory of a path <trial>/checkpoint_N[/...] (its last checkpoint_N's parent), else None."""
+    return next((p.parent for p in (path, *path.parents) if p.name.startswith("checkpoint_")), None)
 
 
 def settings(config: dict) -> dict[str, str]:
