@@ -13,9 +13,11 @@ marks=${2:?MARKS: the env steps of the table columns, e.g. 250000,500000,750000,
 shift 2
 [ $# -gt 0 ] || { echo "give at least one experiment directory, e.g. STORAGE/mt5-comparison" >&2; exit 2; }
 runs=$(mktemp -d)/runs
-title="Report: $*"  # the experiment directories, not the temporary copy
 n=$(bash "$(dirname "$0")/copy_trials.sh" "$runs" "$@")
 [ "$n" -gt 0 ] || { echo "no finished trial (one with final_evaluation.json) in $*; nothing to report" >&2; exit 2; }
+# the title names the experiment directories (storage/experiment), not the temporary copy or this machine's paths
+title="Report: $(for d in "$@"; do d=$(cd "$d" && pwd); printf '%s ' "$(basename "$(dirname "$d")")/$(basename "$d")"; done)"
+title=${title% }
 mkdir -p "$out" && rm -f "$out"/*.png "$out/summary.md" "$out/aggregates.json"  # the report's files; README.md stays
 tar -C "$(dirname "$runs")" -cJf "$out/trials.tar.xz" runs
 .venv/bin/rllib report "$runs" --out "$out" --marks "$marks" --bootstrap-reps 2000 --bootstrap-seed 0 \
