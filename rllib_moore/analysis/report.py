@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import FuncFormatter
 from rliable import plot_utils
 
 from rllib_moore.analysis.results import (
@@ -397,6 +398,7 @@ def plot_curves(panels: list[tuple[str, dict[str, list[Trial]], list[str]]], boo
                 draw_curve(ax, curve, method, colors[method])
         title += f": mean over {len(keys)} tasks" if len(keys) > 1 else ""
         ax.set(title=title, xlabel="env steps", ylabel=keys[0].rpartition("/")[2])
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: steps_label(int(x))))  # 400k, not 400000 (they overlap)
         ax.grid(alpha=0.3)
         for line, label in zip(*ax.get_legend_handles_labels()):
             legend.setdefault(label, line)
