@@ -307,6 +307,20 @@ def test_transfer_sweep_report_keeps_transfer_and_scratch_apart(transfer_sweep):
     assert list(table_rows(summary.split("## minigrid/MT3")[1])) == ["moore/multi"]
 
 
+def test_transfer_methods_are_compared_with_moore_and_with_themselves_from_scratch():
+    from rllib_moore.analysis.report import compared_pairs
+
+    methods = ["moe/multi", "moe/multi+transfer(mt3-comparison)", "moore/multi", "moore/multi+transfer(mt3-comparison)"]
+    assert compared_pairs(methods) == [
+        ("moore/multi", "moe/multi"), ("moore/multi", "moe/multi+transfer(mt3-comparison)"),
+        ("moore/multi", "moore/multi+transfer(mt3-comparison)"),
+        ("moore/multi+transfer(mt3-comparison)", "moe/multi"),
+        ("moore/multi+transfer(mt3-comparison)", "moe/multi+transfer(mt3-comparison)"),
+        ("moe/multi+transfer(mt3-comparison)", "moe/multi")]  # Transfer-MOE against MOE: the transfer's gain
+    # without its from-scratch run a transfer method is compared with MOORE only
+    assert compared_pairs(["moore/multi", "moe/multi+transfer(b)"]) == [("moore/multi", "moe/multi+transfer(b)")]
+
+
 def test_single_task_runs_are_grouped_by_their_task():
     from rllib_moore.analysis.results import Trial, group_trials
 

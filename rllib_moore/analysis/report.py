@@ -6,6 +6,7 @@ task-weight PCA and the experts' mean |cosine| (statistics.py holds the statisti
 from __future__ import annotations
 
 import json
+import re
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
@@ -213,11 +214,16 @@ class TaskSetStatistics:
 
 def compared_pairs(methods: list[str]) -> list[tuple[str, str]]:
     """(X, Y) for every MOORE method X (its label starts with 'moore/') and every other method Y,
-    a pair of two MOORE methods once."""
+    a pair of two MOORE methods once; then each transfer method against the same method from
+    scratch (Transfer-MOE > MOE: what the transfer gains), where both ran."""
     reference = [m for m in methods if m.startswith(f"{REFERENCE_METHOD}/")]
     pairs = []
     for x in reference:
         pairs += [(x, y) for y in methods if y != x and (y, x) not in pairs]
+    for x in methods:
+        scratch = re.sub(r"\+transfer\([^)]*\)", "", x)
+        if scratch != x and scratch in methods and (x, scratch) not in pairs and (scratch, x) not in pairs:
+            pairs.append((x, scratch))
     return pairs
 
 
