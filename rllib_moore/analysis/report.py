@@ -6,7 +6,6 @@ task-weight PCA and the experts' mean |cosine| (statistics.py holds the statisti
 from __future__ import annotations
 
 import json
-import re
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +28,7 @@ from rllib_moore.analysis.results import (
     precision_ran,
     read_provenance,
     trial_dir_of_checkpoint,
+    without_transfer,
 )
 from rllib_moore.analysis.statistics import CONFIDENCE, RLIABLE_VERSION, Bootstrap, Interval
 from rllib_moore.errors import UsageError
@@ -221,7 +221,7 @@ def compared_pairs(methods: list[str]) -> list[tuple[str, str]]:
     for x in reference:
         pairs += [(x, y) for y in methods if y != x and (y, x) not in pairs]
     for x in methods:
-        scratch = re.sub(r"\+transfer\([^)]*\)", "", x)
+        scratch = without_transfer(x)
         if scratch != x and scratch in methods and (x, scratch) not in pairs and (scratch, x) not in pairs:
             pairs.append((x, scratch))
     return pairs

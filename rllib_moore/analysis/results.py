@@ -4,6 +4,7 @@ its trials by task set and method; the seeds of a method are the trials of its g
 from __future__ import annotations
 
 import json
+import re
 from collections import defaultdict
 from dataclasses import dataclass, field, fields
 from functools import cached_property
@@ -73,6 +74,14 @@ def method_of(config: dict) -> str:
     return current_name((config.get("model_config") or {}).get("method", NetworkConfig.method))
 
 
+TRANSFER_TAG = "+transfer({source})"  # a transfer trial's part of its method label
+
+
+def without_transfer(label: str) -> str:
+    """A method label with its '+transfer(<base experiment>)' part taken out: the same method from scratch."""
+    return re.sub(re.escape(TRANSFER_TAG).replace(r"\{source\}", r"[^)]*"), "", label)
+
+
 def method_label(config: dict, precision_ran: str | None = None) -> str:
     """'moore/multi', plus '+transfer(<base experiment>)', '+pcgrad', '+cos' (its coefficient where
     not 1: '+cos(0.5)') when the config sets them, and '+bf16' when the learner ran bf16:
@@ -83,7 +92,7 @@ def method_label(config: dict, precision_ran: str | None = None) -> str:
     model = config.get("model_config") or {}
     label = f"{method_of(config)}/{model.get('heads', NetworkConfig.heads)}"
     if model.get("transfer_from"):
-        label += f"+transfer({transfer_source(model['transfer_from'])})"
+        label += TRANSFER_TAG.format(source=transfer_source(model["transfer_from"]))
     if config.get("pcgrad"):
         label += "+pcgrad"
     cosine = config.get("cosine_loss_coeff") or 0
