@@ -86,7 +86,9 @@ def train(args: argparse.Namespace) -> int:
         # --resume continues the file: its finished experiments end at once, the interrupted one goes
         # on from its checkpoints, the ones it had not reached start.
         if args.resume and tune.Tuner.can_restore(exp_path):
-            tuner = tune.Tuner.restore(exp_path, trainable=algo_cls, resume_errored=True)
+            # Tune does not save the param_space: without it again, the trials it creates after the
+            # restore keep the placeholders of their transfer references (sample_from) unresolved.
+            tuner = tune.Tuner.restore(exp_path, trainable=algo_cls, param_space=param_space, resume_errored=True)
         else:
             Path(exp_path).mkdir(parents=True, exist_ok=True)
             (Path(exp_path) / STARTED_AS_FILE).write_text(json.dumps(started_as(spec, args), indent=1, sort_keys=True))
@@ -100,7 +102,7 @@ def train(args: argparse.Namespace) -> int:
         # skips that save, which then is the one of at most TUNE_GLOBAL_CHECKPOINT_S before.
         try:
             results = tuner.fit()
-            interrupted = bool(unfinished_trials(exp_path))
+            interrupted = not experiment_finished(exp_path, spec_lib.num_trials(spec))
         except KeyboardInterrupt:
             interrupted = True
         if interrupted:
@@ -130,12 +132,13 @@ def resume_command(args: argparse.Namespace, storage: Path) -> str:
     return shlex.join(words + ["-v"] * args.verbose + ["--resume"])
 
 
-def unfinished_trials(exp_path: str) -> list[str]:
-    """The trials of an experiment's saved state that neither finished nor failed (after Ctrl-C)."""
+def experiment_finished(exp_path: str, num_trials: int) -> bool:
+    """Whether the experiment's saved state holds all its trials, each finished or failed: a Ctrl-C
+    between two trials leaves every trial it made finished and the rest not made."""
     from ray.tune import ExperimentAnalysis
 
     trials = ExperimentAnalysis(exp_path).trials
-    return [t.trial_id for t in trials if t.status not in ("TERMINATED", "ERROR")]
+    return len(trials) >= num_trials and all(t.status in ("TERMINATED", "ERROR") for t in trials)
 
 
 def checkpoint_config(spec: dict, args: argparse.Namespace):

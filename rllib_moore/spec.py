@@ -204,6 +204,11 @@ def expand_grid(config: Any, where: str = "config") -> list:
     return [config]
 
 
+def num_trials(spec: dict) -> int:
+    """How many trials Tune makes of an experiment: its grid's variants times num_samples."""
+    return len(expand_grid(spec.get("config") or {})) * spec.get("num_samples", 1)
+
+
 def without_transfer_references(variant: dict) -> dict:
     """The variant without a `transfer_from: {experiment: NAME}`: the base run's checkpoint does not
     exist before it runs, so each trial resolves it (param_space)."""

@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import signal
+import subprocess
+import time
 from pathlib import Path
 
 import gymnasium as gym
@@ -147,3 +151,49 @@ def test_a_transfer_source_that_is_not_an_earlier_experiment_or_a_checkpoint_exi
     (tmp_path / "bad.yaml").write_text(json.dumps(spec))
     res = rllib("train", "file", str(tmp_path / "bad.yaml"), "--storage-path", str(tmp_path / "other"), cwd=tmp_path)
     assert res.returncode == 2 and "does not exist" in res.stderr and not (tmp_path / "other").exists()
+
+
+def test_resume_of_a_transfer_experiment_stopped_between_its_trials_finishes_every_trial(tmp_path):
+    """Ctrl-C after the first transfer trial exits 130 (the trials Tune had not made yet are not
+    finished), and --resume runs them, each from its own seed's base checkpoint (Tune keeps no
+    param_space across a restore: without the CLI giving it again, their references stay unresolved)."""
+    from console import RLLIB, rllib, signal_session
+
+    small = {"steps_per_task": 32, "minibatch_size_per_task": 16, "num_epochs": 1, "eval_episodes_per_task": 1,
+             "evaluation_num_env_runners": 0, "evaluation_parallel_to_training": False, "learner_num_threads": 1}
+    model = {"method": "moore", "num_experts": 2}
+    spec = {
+        "base": {"run": "MTPPO", "env": "minigrid/MT3", "stop": {"training_iteration": 1},
+                 "checkpoint_config": {"checkpoint_at_end": True},
+                 "config": {**small, "seed": {"grid_search": [0, 1]}, "model_config": model}},
+        "transfer": {"run": "MTPPO", "env": "minigrid/MT5-novel", "stop": {"training_iteration": 1}, "num_samples": 2,
+                     "checkpoint_config": {"checkpoint_at_end": True},
+                     "config": {**small, "seed": {"grid_search": [0, 1]},
+                                "model_config": {**model, "transfer_from": {"experiment": "base"}}}},
+    }
+    (tmp_path / "transfer.yaml").write_text(json.dumps(spec))
+    args = ["train", "file", str(tmp_path / "transfer.yaml"), "--local-mode", "--max-concurrent-trials", "1",
+            "--storage-path", str(tmp_path / "results"), "--ray-num-cpus", "2"]
+    transfer = tmp_path / "results" / "transfer"
+    proc = subprocess.Popen([RLLIB, *args], cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env={**os.environ, "RAY_ENABLE_UV_RUN_RUNTIME_ENV": "0"},
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 300
+        while not list(transfer.glob("*/checkpoint_*")) and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C: the terminal signals the whole group
+        proc.wait(timeout=120)
+    finally:
+        signal_session(proc.pid, signal.SIGKILL)
+    finished = len(list(transfer.glob("*/checkpoint_*")))
+    assert proc.returncode == 130 and 1 <= finished < 4, (proc.returncode, finished)  # stopped between trials
+
+    out = rllib(*args, "--resume", cwd=tmp_path)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    params = sorted(transfer.glob("*/params.json"))
+    assert len(params) == 4 and len(list(transfer.glob("*/checkpoint_*"))) == 4
+    for path in params:
+        config = json.loads(path.read_text())
+        base_trial = Path(config["model_config"]["transfer_from"]).parent
+        assert json.loads((base_trial / "params.json").read_text())["seed"] == config["seed"]
