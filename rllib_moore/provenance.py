@@ -69,9 +69,18 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+def cpu_isa() -> str:
+    """The vector instruction set torch's CPU kernels run with ('AVX2', 'AVX512', ...): a run repeats
+    itself to the bit on one ISA, not across two (the kernels sum in another order)."""
+    import torch
+
+    return torch.backends.cpu.get_cpu_capability()
+
+
 def machine() -> dict:
-    """The CPU and its core count: the speed of a run, and whether bf16 had hardware (README "Speed")."""
-    return {"cpu": cpu_model(), "cores": os.cpu_count()}
+    """The CPU, its ISA and core count: the speed of a run, whether bf16 had hardware (README
+    "Speed") and whether another run can repeat it bit for bit."""
+    return {"cpu": cpu_model(), "isa": cpu_isa(), "cores": os.cpu_count()}
 
 
 def provenance() -> dict:

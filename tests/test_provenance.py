@@ -126,7 +126,7 @@ def test_record_provenance_appends_one_record_per_start(tmp_path):
     records = json.loads((trial / PROVENANCE_FILE).read_text())
     assert len(records) == 2
     assert records[0]["packages"] == package_versions() and records[0]["git"] == git_commit()
-    assert records[0]["machine"]["cores"] == os.cpu_count() and records[0]["machine"]["cpu"]
+    assert records[0]["machine"]["cores"] == os.cpu_count() and records[0]["machine"]["cpu"] and records[0]["machine"]["isa"]
 
 
 def test_every_benchmark_json_records_provenance():

@@ -377,7 +377,9 @@ def test_a_code_version_names_the_machine_where_the_record_has_it():
     record = {"git": None, "packages": {"torch": "2.13.0+cpu"}, "python": "3.11.7"}
     assert code_version(record) == "no git checkout; torch 2.13.0+cpu; Python 3.11.7"  # an older record
     assert code_version({**record, "machine": {"cpu": "AMD EPYC", "cores": 2}}) == (
-        "no git checkout; torch 2.13.0+cpu; Python 3.11.7; AMD EPYC, 2 cores")
+        "no git checkout; torch 2.13.0+cpu; Python 3.11.7; AMD EPYC, 2 cores")  # before the ISA was recorded
+    assert code_version({**record, "machine": {"cpu": "AMD EPYC", "isa": "AVX512", "cores": 2}}) == (
+        "no git checkout; torch 2.13.0+cpu; Python 3.11.7; AMD EPYC (AVX512), 2 cores")
 
 
 def test_a_report_of_runs_short_of_every_mark_is_written(sweep, tmp_path):

@@ -308,8 +308,8 @@ def task_set_lines(part: TaskSetResults, stats: TaskSetStatistics) -> list[str]:
 
 
 def code_version(record: dict) -> str:
-    """One start of a trial in words: '8c0afa3; torch 2.13.0+cpu, ray 2.61.0, ...; Python 3.11.7; AMD EPYC,
-    2 cores' (the machine only in records that have it)."""
+    """One start of a trial in words: '8c0afa3; torch 2.13.0+cpu, ray 2.61.0, ...; Python 3.11.7; AMD EPYC
+    (AVX512), 2 cores' (the machine, and its ISA, only in records that have them)."""
     git = record.get("git")
     code = "no git checkout"
     if git:
@@ -317,7 +317,10 @@ def code_version(record: dict) -> str:
     packages = ", ".join(f"{name} {v}" for name, v in (record.get("packages") or {}).items() if v)
     words = f"{code}; {packages}; Python {record.get('python', '?')}"
     machine = record.get("machine")
-    return f"{words}; {machine['cpu']}, {machine['cores']} cores" if machine else words
+    if not machine:
+        return words
+    isa = f" ({machine['isa']})" if machine.get("isa") else ""
+    return f"{words}; {machine['cpu']}{isa}, {machine['cores']} cores"
 
 
 def code_versions(parts: list[TaskSetResults]) -> dict[str, dict[str, list]]:
