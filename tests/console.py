@@ -13,10 +13,14 @@ MT3 = ROOT / "tuned_examples" / "minigrid_mt3_moore.yaml"
 RLLIB = shutil.which("rllib") or str(Path(sys.executable).with_name("rllib"))
 
 
+def cli_env() -> dict[str, str]:
+    """The environment the tests run `rllib` in: uv's runtime env off (Ray would start workers through uv)."""
+    return {**os.environ, "RAY_ENABLE_UV_RUN_RUNTIME_ENV": "0"}
+
+
 def rllib(*args: str, cwd: Path, timeout: float = 600) -> subprocess.CompletedProcess:
-    """`rllib ARGS` in cwd, its output captured (uv's runtime env off: Ray would start workers through uv)."""
-    env = {**os.environ, "RAY_ENABLE_UV_RUN_RUNTIME_ENV": "0"}
-    return subprocess.run([RLLIB, *args], cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env)
+    """`rllib ARGS` in cwd, its output captured, in cli_env()."""
+    return subprocess.run([RLLIB, *args], cwd=cwd, capture_output=True, text=True, timeout=timeout, env=cli_env())
 
 
 def rllib_main(*args: str, cwd: Path) -> subprocess.CompletedProcess:

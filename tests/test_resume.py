@@ -23,7 +23,7 @@ import pytest
 import torch
 from ray.rllib.algorithms.algorithm import Algorithm
 
-from console import session_states, signal_session
+from console import cli_env, session_states, signal_session
 from rllib_moore.algorithms import MTPPOConfig, MTSACConfig
 from rllib_moore.algorithms.mtsac import REPLAY_STATE_FILE, load_replay_file, save_atomically
 from rllib_moore.algorithms.replay import TaskBalancedReplay
@@ -255,7 +255,7 @@ def _cli_env(tmp_path: Path) -> dict:
     (tmp_path / "tmp").mkdir(exist_ok=True)
     # TMPDIR: where Tune's trainables write a checkpoint before it is recorded (the kill test
     # watches it); Ray's own session files stay in /tmp (socket paths have a length limit).
-    return {**os.environ, "RAY_ENABLE_UV_RUN_RUNTIME_ENV": "0", "PYTHONPATH": pythonpath,
+    return {**cli_env(), "PYTHONPATH": pythonpath,
             "TUNE_GLOBAL_CHECKPOINT_S": "2", "TMPDIR": str(tmp_path / "tmp"), "RAY_TMPDIR": "/tmp"}
 
 

@@ -129,20 +129,27 @@ def test_each_transfer_trial_of_the_sweep_loads_the_base_trial_of_its_seed(trans
         assert json.loads((params.parent / "result.json").read_text().splitlines()[-1])["training_iteration"] == 1
 
 
-def test_a_transfer_source_that_is_not_an_earlier_experiment_or_a_checkpoint_exits_2(tmp_path):
-    from console import rllib
-
+def base_and_transfer_file(transfer_samples: int = 1) -> dict:
+    """A tiny experiment file: MOORE (k = 2) on MT3, seeds 0 and 1, then each seed's transfer to the
+    MT5 novel tasks (`transfer_samples` trials a seed); one iteration each, checkpointed at the end."""
     small = {"steps_per_task": 32, "minibatch_size_per_task": 16, "num_epochs": 1, "eval_episodes_per_task": 1,
-             "evaluation_num_env_runners": 0, "evaluation_parallel_to_training": False}
+             "evaluation_num_env_runners": 0, "evaluation_parallel_to_training": False, "learner_num_threads": 1}
     model = {"method": "moore", "num_experts": 2}
-    spec = {
+    return {
         "base": {"run": "MTPPO", "env": "minigrid/MT3", "stop": {"training_iteration": 1},
                  "checkpoint_config": {"checkpoint_at_end": True},
                  "config": {**small, "seed": {"grid_search": [0, 1]}, "model_config": model}},
         "transfer": {"run": "MTPPO", "env": "minigrid/MT5-novel", "stop": {"training_iteration": 1},
+                     "num_samples": transfer_samples, "checkpoint_config": {"checkpoint_at_end": True},
                      "config": {**small, "seed": {"grid_search": [0, 1]},
                                 "model_config": {**model, "transfer_from": {"experiment": "base"}}}},
     }
+
+
+def test_a_transfer_source_that_is_not_an_earlier_experiment_or_a_checkpoint_exits_2(tmp_path):
+    from console import rllib
+
+    spec = base_and_transfer_file()
     spec["transfer"]["config"]["model_config"]["transfer_from"] = {"experiment": "later"}
     (tmp_path / "bad.yaml").write_text(json.dumps(spec))
     res = rllib("train", "file", str(tmp_path / "bad.yaml"), "--storage-path", str(tmp_path / "other"), cwd=tmp_path)
@@ -157,27 +164,14 @@ def test_resume_of_a_transfer_experiment_stopped_between_its_trials_finishes_eve
     """Ctrl-C after the first transfer trial exits 130 (the trials Tune had not made yet are not
     finished), and --resume runs them, each from its own seed's base checkpoint (Tune keeps no
     param_space across a restore: without the CLI giving it again, their references stay unresolved)."""
-    from console import RLLIB, rllib, signal_session
+    from console import RLLIB, cli_env, rllib, signal_session
 
-    small = {"steps_per_task": 32, "minibatch_size_per_task": 16, "num_epochs": 1, "eval_episodes_per_task": 1,
-             "evaluation_num_env_runners": 0, "evaluation_parallel_to_training": False, "learner_num_threads": 1}
-    model = {"method": "moore", "num_experts": 2}
-    spec = {
-        "base": {"run": "MTPPO", "env": "minigrid/MT3", "stop": {"training_iteration": 1},
-                 "checkpoint_config": {"checkpoint_at_end": True},
-                 "config": {**small, "seed": {"grid_search": [0, 1]}, "model_config": model}},
-        "transfer": {"run": "MTPPO", "env": "minigrid/MT5-novel", "stop": {"training_iteration": 1}, "num_samples": 2,
-                     "checkpoint_config": {"checkpoint_at_end": True},
-                     "config": {**small, "seed": {"grid_search": [0, 1]},
-                                "model_config": {**model, "transfer_from": {"experiment": "base"}}}},
-    }
-    (tmp_path / "transfer.yaml").write_text(json.dumps(spec))
+    (tmp_path / "transfer.yaml").write_text(json.dumps(base_and_transfer_file(transfer_samples=2)))
     args = ["train", "file", str(tmp_path / "transfer.yaml"), "--local-mode", "--max-concurrent-trials", "1",
             "--storage-path", str(tmp_path / "results"), "--ray-num-cpus", "2"]
     transfer = tmp_path / "results" / "transfer"
     proc = subprocess.Popen([RLLIB, *args], cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            env={**os.environ, "RAY_ENABLE_UV_RUN_RUNTIME_ENV": "0"},
-                            start_new_session=True)
+                            env=cli_env(), start_new_session=True)
     try:
         deadline = time.monotonic() + 300
         while not list(transfer.glob("*/checkpoint_*")) and proc.poll() is None and time.monotonic() < deadline:
