@@ -36,6 +36,7 @@ def train(args: argparse.Namespace) -> int:
     )
     experiments = spec_lib.load_experiments(args.file, overrides)
     storage = Path(args.storage_path or Path.cwd() / "ray_results").expanduser().resolve()
+    experiments = spec_lib.select_experiments(experiments, _names(args.experiments), storage)
     if args.resume and not any((storage / name).is_dir() for name in experiments):
         names = ", ".join(f"'{name}'" for name in experiments)
         raise UsageError(f"--resume: no experiment of this file ({names}) in {storage}; run it first without --resume, or pass its --storage-path")
@@ -121,7 +122,7 @@ def train(args: argparse.Namespace) -> int:
 def resume_command(args: argparse.Namespace, storage: Path) -> str:
     """The `rllib train file` command line of args with --resume, runnable from any directory."""
     options = [
-        ("--stop", args.stop), ("--config", args.config), ("--num-seeds", args.num_seeds),
+        ("--experiments", args.experiments), ("--stop", args.stop), ("--config", args.config), ("--num-seeds", args.num_seeds),
         ("--ray-address", args.ray_address), ("--ray-num-cpus", args.ray_num_cpus), ("--ray-num-gpus", args.ray_num_gpus),
         ("--checkpoint-freq", args.checkpoint_freq or None), ("--keep-checkpoints-num", args.keep_checkpoints_num),
         ("--max-concurrent-trials", args.max_concurrent_trials), ("--storage-path", str(storage)),
@@ -130,6 +131,10 @@ def resume_command(args: argparse.Namespace, storage: Path) -> str:
     words += [word for option, value in options if value is not None for word in (option, str(value))]
     words += [flag for flag, on in (("--local-mode", args.local_mode), ("--checkpoint-at-end", args.checkpoint_at_end)) if on]
     return shlex.join(words + ["-v"] * args.verbose + ["--resume"])
+
+
+def _names(option: str | None) -> list[str] | None:
+    return None if option is None else [name.strip() for name in option.split(",") if name.strip()]
 
 
 def experiment_finished(exp_path: str, num_trials: int) -> bool:
@@ -423,6 +428,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr_sub = tr.add_subparsers(dest="source", required=True)
     f = tr_sub.add_parser("file", help="run the experiments of a YAML file")
     f.add_argument("file", help="YAML file: {name: {run, env, stop, config}}")
+    f.add_argument("--experiments", help="run only these experiments of the file, e.g. 'mt7-scratch' or 'a,b' (default: all, in order)")
     f.add_argument("--stop", help="JSON stop criteria that replace the file's, e.g. '{\"training_iteration\": 2}'")
     f.add_argument("--config", help="JSON config keys that override the file's in every experiment, e.g. '{\"seed\": 1}'")
     f.add_argument("--num-seeds", type=int, help="run seeds 0..N-1 in every experiment (replaces the file's seeds)")

@@ -61,6 +61,35 @@ def load_experiments(path: str | os.PathLike, overrides: Overrides = Overrides()
     return experiments
 
 
+def select_experiments(experiments: dict[str, dict], names: list[str] | None, storage: Path) -> dict[str, dict]:
+    """The experiments named (--experiments; all where names is None), in the file's order. A
+    transfer source left out must have run in storage already (UsageError otherwise)."""
+    if names is None:
+        return experiments
+    for name in names:
+        if name not in experiments:
+            raise UsageError(f"--experiments: {unknown_name_message('experiment', name, list(experiments))}; "
+                             f"name experiments of the file, separated by commas")
+    chosen = {name: spec for name, spec in experiments.items() if name in names}
+    for name, spec in chosen.items():
+        for source in transfer_sources(spec):
+            if source not in chosen and not (storage / source).is_dir():
+                raise UsageError(
+                    f"--experiments: '{name}' transfers from '{source}', which is left out and not in {storage}; "
+                    f"add {source} to --experiments, or pass the --storage-path where it ran")
+    return chosen
+
+
+def transfer_sources(spec: dict) -> set[str]:
+    """The experiments whose checkpoints an experiment's trials transfer from (transfer_from: {experiment: NAME})."""
+    sources = set()
+    for variant in expand_grid(spec.get("config") or {}):
+        ref = _transfer_reference(variant)
+        if isinstance(ref, dict):
+            sources.add(ref["experiment"])
+    return sources
+
+
 def read_experiment_file(path: str | os.PathLike) -> dict[str, dict]:
     """The file's {name: spec} mapping, unchecked (UsageError if it is not one)."""
     file = Path(path)
@@ -174,9 +203,15 @@ def _check_checkpoint_config(checkpoint_config: Any) -> None:
         raise SettingError(f"checkpoint_config {checkpoint_config} is invalid; use a mapping of {', '.join(sorted(known))}")
 
 
+def _transfer_reference(variant: dict) -> Any:
+    """The variant's model_config.transfer_from (None where it has none)."""
+    model_config = variant.get("model_config")
+    return model_config.get("transfer_from") if isinstance(model_config, dict) else None
+
+
 def _check_transfer_reference(variant: dict, earlier: list[str]) -> None:
     """`transfer_from: {experiment: NAME}` must name an experiment that runs earlier in the file."""
-    ref = (variant.get("model_config") or {}).get("transfer_from") if isinstance(variant.get("model_config"), dict) else None
+    ref = _transfer_reference(variant)
     if isinstance(ref, dict) and (set(ref) != {"experiment"} or ref["experiment"] not in earlier):
         raise SettingError(
             f"config.model_config.transfer_from: {ref} must be {{experiment: NAME}} with NAME an experiment "
@@ -212,8 +247,8 @@ def num_trials(spec: dict) -> int:
 def without_transfer_references(variant: dict) -> dict:
     """The variant without a `transfer_from: {experiment: NAME}`: the base run's checkpoint does not
     exist before it runs, so each trial resolves it (param_space)."""
-    model_config = variant.get("model_config")
-    if isinstance(model_config, dict) and isinstance(model_config.get("transfer_from"), dict):
+    if isinstance(_transfer_reference(variant), dict):
+        model_config = variant["model_config"]
         return {**variant, "model_config": {k: v for k, v in model_config.items() if k != "transfer_from"}}
     return variant
 
@@ -233,7 +268,7 @@ def build_config(run: str, env: str, variant: dict):
         config.validate()
     finally:
         logging.disable(logging.NOTSET)
-    if isinstance((variant.get("model_config") or {}).get("transfer_from"), str):
+    if isinstance(_transfer_reference(variant), str):
         from rllib_moore.envs.multitask import task_set_of
 
         config.get_rl_module_spec(env=task_set_of(config).make(0)).build()  # loads and checks the experts

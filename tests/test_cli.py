@@ -153,6 +153,7 @@ def test_bad_experiment_file(tmp_path, name):
         (["train", "file", str(MT3), "--config", "[1]"], "--config '[1]' is not a JSON object"),
         (["train", "file", str(MT3), "--config", '{"num_learners": 2}', "--ray-num-cpus", "2"],
          "a trial needs 4 CPUs (main process, env runners, learners) but the local Ray instance has 2"),
+        (["train", "file", str(MT3), "--experiments", "mt3"], "--experiments: unknown experiment 'mt3' (valid: minigrid-mt3-moore)"),
     ],
 )
 def test_bad_command_line(tmp_path, args, message):

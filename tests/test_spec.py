@@ -12,7 +12,7 @@ import yaml
 from rllib_moore.algorithms import MTPPOConfig, MTSACConfig
 from rllib_moore.errors import UsageError
 from rllib_moore.rules import SettingError
-from rllib_moore.spec import Overrides, expand_grid, load_experiments
+from rllib_moore.spec import Overrides, expand_grid, load_experiments, select_experiments
 
 from console import rllib, rllib_main
 
@@ -107,6 +107,22 @@ def test_every_grid_variant_is_expanded():
     variants = expand_grid(config)
     assert len(variants) == 4 and {(v["seed"], v["model_config"]["method"]) for v in variants} == {
         (s, m) for s in (0, 1) for m in ("moore", "moe")}
+
+
+TRANSFER_FILE = ROOT / "tuned_examples" / "sweeps" / "minigrid_transfer_mt5_mt7.yaml"
+
+
+def test_experiments_selects_in_the_files_order_and_a_left_out_source_must_have_run(tmp_path):
+    experiments = load_experiments(TRANSFER_FILE)
+    assert list(select_experiments(experiments, None, tmp_path)) == ["mt5-comparison", "mt7-transfer", "mt7-scratch"]
+    assert list(select_experiments(experiments, ["mt7-scratch", "mt5-comparison"], tmp_path)) == ["mt5-comparison", "mt7-scratch"]
+    assert list(select_experiments(experiments, ["mt5-comparison", "mt7-transfer"], tmp_path)) == ["mt5-comparison", "mt7-transfer"]
+    with pytest.raises(UsageError, match="'mt7-transfer' transfers from 'mt5-comparison', which is left out and not in"):
+        select_experiments(experiments, ["mt7-transfer"], tmp_path)
+    (tmp_path / "mt5-comparison").mkdir()  # the base runs of an earlier `--experiments mt5-comparison`
+    assert list(select_experiments(experiments, ["mt7-transfer"], tmp_path)) == ["mt7-transfer"]
+    with pytest.raises(UsageError, match="unknown experiment 'mt7-scrach'; did you mean 'mt7-scratch'"):
+        select_experiments(experiments, ["mt7-scrach"], tmp_path)
 
 
 # The seven inputs of the spec issue, through the command line: exit 2, one line, nothing written.
