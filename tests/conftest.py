@@ -3,7 +3,12 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import time
 from pathlib import Path
+from typing import NamedTuple
 
 import gymnasium as gym
 import pytest
@@ -30,19 +35,43 @@ def minigrid_space() -> gym.spaces.Dict:
     return space
 
 
+class TransferSweep(NamedTuple):
+    """A transfer sweep's results, stopped by Ctrl-C between two transfer trials and resumed."""
+
+    results: Path  # the --storage-path
+    interrupted: int  # the exit status of the run that was stopped
+    transfer_trials_at_stop: int  # the transfer trials finished (checkpointed) when it stopped
+    scratch_existed_at_stop: bool
+    resumed: subprocess.CompletedProcess  # the --resume run
+
+
 @pytest.fixture(scope="session")
-def transfer_sweep(tmp_path_factory) -> Path:
-    """The results directory of tuned_examples/sweeps/minigrid_transfer_mt3_mt5.yaml cut to seeds
-    0 and 1, MOORE alone, one tiny iteration (base, transfer and scratch experiments)."""
-    from console import rllib
+def transfer_sweep(tmp_path_factory) -> TransferSweep:
+    """tuned_examples/sweeps/minigrid_transfer_mt3_mt5.yaml cut to seeds 0-2, MOORE alone, one tiny
+    iteration (base, transfer and scratch experiments), as a user runs a long sweep: Ctrl-C once the
+    first transfer trial has its checkpoint (its later trials not made yet, scratch not reached),
+    then the printed command's --resume."""
+    from console import RLLIB, cli_env, rllib, signal_session
 
     work = tmp_path_factory.mktemp("transfer")
     tiny = {"steps_per_task": 32, "minibatch_size_per_task": 16, "num_epochs": 1, "eval_episodes_per_task": 1,
             "evaluation_num_env_runners": 0, "evaluation_parallel_to_training": False, "learner_num_threads": 1,
             "model_config": {"method": "moore"}}
     sweep = Path(__file__).resolve().parents[1] / "tuned_examples/sweeps/minigrid_transfer_mt3_mt5.yaml"
-    out = rllib("train", "file", str(sweep), "--num-seeds", "2", "--stop", '{"training_iteration": 1}',
-                "--config", json.dumps(tiny), "--local-mode", "--max-concurrent-trials", "1",
-                "--storage-path", str(work / "results"), "--ray-num-cpus", "2", cwd=work)
-    assert out.returncode == 0, out.stderr[-3000:]
-    return work / "results"
+    args = ["train", "file", str(sweep), "--num-seeds", "3", "--stop", '{"training_iteration": 1}',
+            "--config", json.dumps(tiny), "--local-mode", "--max-concurrent-trials", "1",
+            "--storage-path", str(work / "results"), "--ray-num-cpus", "2"]
+    transfer = work / "results" / "mt5-transfer"
+    proc = subprocess.Popen([RLLIB, *args], cwd=work, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env=cli_env(), start_new_session=True)
+    try:
+        deadline = time.monotonic() + 400
+        while not list(transfer.glob("*/checkpoint_*")) and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C: the terminal signals the whole group
+        proc.wait(timeout=120)
+    finally:
+        signal_session(proc.pid, signal.SIGKILL)
+    stopped = TransferSweep(work / "results", proc.returncode, len(list(transfer.glob("*/checkpoint_*"))),
+                            (work / "results" / "mt5-scratch").exists(), None)
+    return stopped._replace(resumed=rllib(*args, "--resume", cwd=work))

@@ -102,19 +102,6 @@ def test_resume_refuses_options_that_tune_would_ignore(trained):
     assert sorted((p.name, p.stat().st_mtime_ns) for p in results.rglob("*")) == before
 
 
-def test_resume_starts_the_experiments_that_an_interrupted_file_had_not_reached(trained, tmp_path):
-    """A file's later experiments have no directory until they start: --resume runs them."""
-    results = tmp_path / "results"
-    shutil.copytree(trained["work"] / "results", results)
-    two = tmp_path / "two.yaml"
-    two.write_text(MT3.read_text() + "\n" + MT3.read_text().replace("minigrid-mt3-moore:", "second-mt3-moore:", 1))
-    out = rllib("train", "file", str(two), *TRAINED_OPTIONS, "--resume", "--storage-path", str(results), cwd=tmp_path)
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert sorted(results.glob("second-mt3-moore/*/checkpoint_*")), out.stdout[-2000:]
-    first = sorted(results.glob("minigrid-mt3-moore/*/checkpoint_*"))
-    assert [p.name for p in first] == [trained["checkpoint"].name]  # the finished one did not run again
-
-
 # The file-level errors; every setting's error is tests/test_spec.py's (in-process, and seven of
 # them through this command).
 BAD_YAML = {

@@ -1,5 +1,5 @@
 """The method registry (modules/methods.py), the width and depth settings, `rllib list --params`, and per
-method: a checkpoint round-trip, transfer, and one `rllib train file` iteration of both algorithms."""
+method: a checkpoint round-trip, transfer, and one iteration of both algorithms as `rllib train file` builds them."""
 
 from __future__ import annotations
 
@@ -201,12 +201,14 @@ def test_transfer_of_a_method_without_a_known_shared_part_is_refused(registered_
         ppo_module(minigrid_space, method=registered_dummy, transfer_from=base.save_to_path(str(tmp_path / "base")))
 
 
-def test_one_rllib_train_file_iteration_of_every_method_and_of_paco_sac(tmp_path):
+def test_every_method_of_a_file_trains_one_iteration_as_rllib_train_file_builds_it(ray_local, tmp_path):
     """MTPPO on MiniGrid MT3 with every built-in method and MTSAC on MT10 with PaCo (its maskout in the
-    learner), one tiny iteration each, local mode. (Every method's SAC module: the tests above.)"""
+    learner): each grid variant of a file, built as `rllib train file --local-mode` builds its trials
+    (spec.py), one tiny iteration in this process. (Every method's SAC module: the tests above; the
+    CLI's Tune path: tests/test_cli.py.)"""
     import json
 
-    from console import rllib
+    from rllib_moore.spec import build_config, config_with_run_options, expand_grid, load_experiments
 
     quiet = {"evaluation_interval": 2, "evaluation_num_env_runners": 0, "evaluation_parallel_to_training": False,
              "eval_episodes_per_task": 1}  # interval 2: the one iteration runs no evaluation
@@ -220,13 +222,14 @@ def test_one_rllib_train_file_iteration_of_every_method_and_of_paco_sac(tmp_path
                            "model_config": {"method": "paco", "expert_hidden": [32, 32], "num_parameter_sets": 2}}},
     }
     (tmp_path / "methods.yaml").write_text(json.dumps(spec))  # JSON is YAML
-    res = rllib("train", "file", str(tmp_path / "methods.yaml"), "--local-mode", "--storage-path", str(tmp_path / "results"),
-                "--ray-num-cpus", "2", cwd=tmp_path)
-    assert res.returncode == 0, res.stderr[-3000:]
     trained = {}
-    for params in (tmp_path / "results").glob("*/*/params.json"):
-        result = json.loads((params.parent / "result.json").read_text().splitlines()[-1])
-        trained[params.parent.parent.name, json.loads(params.read_text())["model_config"]["method"]] = result
+    for name, experiment in load_experiments(tmp_path / "methods.yaml").items():
+        for variant in expand_grid(config_with_run_options(experiment, local_mode=True)):
+            algo = build_config(experiment["run"], experiment["env"], variant).build_algo()
+            try:
+                trained[name, variant["model_config"]["method"]] = algo.train()
+            finally:
+                algo.stop()
     assert set(trained) == {*(("ppo", m) for m in BUILT_IN), ("sac", "paco")}
     for (name, method), result in trained.items():
         learner = result["learners"]["default_policy"]

@@ -298,12 +298,13 @@ def test_labels_tell_apart_every_setting_that_differs():
 
 
 def test_transfer_sweep_report_keeps_transfer_and_scratch_apart(transfer_sweep):  # conftest.py's sweep
-    report(str(transfer_sweep), "--out", str(transfer_sweep / "report"), cwd=transfer_sweep)
-    summary = (transfer_sweep / "report" / "summary.md").read_text()
+    results = transfer_sweep.results
+    report(str(results), "--out", str(results.parent / "report"), cwd=results.parent)
+    summary = (results.parent / "report" / "summary.md").read_text()
     novel = summary.split("## minigrid/MT5-novel")[1]
-    assert {m: cells[0] for m, cells in table_rows(novel).items()} == {"moore/multi": "2", "moore/multi+transfer(mt3-comparison)": "2"}
+    assert {m: cells[0] for m, cells in table_rows(novel).items()} == {"moore/multi": "3", "moore/multi+transfer(mt3-comparison)": "3"}
     assert list(table_rows(novel, "| P(X > Y) |")) == ["moore/multi > moore/multi+transfer(mt3-comparison)"]
-    assert "- minigrid/MT5-novel moore/multi+transfer(mt3-comparison): 2 seed(s): " in summary
+    assert "- minigrid/MT5-novel moore/multi+transfer(mt3-comparison): 3 seed(s): " in summary
     assert list(table_rows(summary.split("## minigrid/MT3")[1])) == ["moore/multi"]
 
 

@@ -147,7 +147,7 @@ def test_replay_file_of_the_older_numpy_format_restores(tmp_path):
 
 
 # ---------------------------------------------------------------------------------------
-# Python API: N straight against N/2 + save_to_path + Algorithm.from_checkpoint + N/2.
+# Python API: 1 + save_to_path + 1 against Algorithm.from_checkpoint of that checkpoint + 1.
 
 
 def _mtppo_config() -> MTPPOConfig:
@@ -192,21 +192,20 @@ def test_resumed_run_is_the_same_run(ray_local, tmp_path, make_config):
         evaluated = result["evaluation"]["env_runners"]
         return evaluated["episode_return_mean"], evaluated["num_env_steps_sampled"]
 
+    # The run that saved goes straight on; the one restored from its checkpoint must do the same.
     algo = make_config().build_algo()
-    straight = [evaluation(algo.train()) for _ in range(2)]
-    straight_weights = _learner_weights(algo)
-    algo.stop()
-
-    algo = make_config().build_algo()
-    resumed = [evaluation(algo.train())]
-    checkpoint = algo.save_to_path(str(tmp_path / "checkpoint"))
-    algo.stop()
+    try:
+        algo.train()
+        checkpoint = algo.save_to_path(str(tmp_path / "checkpoint"))
+        straight = evaluation(algo.train())
+        straight_weights = _learner_weights(algo)
+    finally:
+        algo.stop()
     algo = Algorithm.from_checkpoint(checkpoint)
     try:
         result = algo.train()
-        resumed.append(evaluation(result))
         assert result["training_iteration"] == 2
-        resumed_weights = _learner_weights(algo)
+        resumed, resumed_weights = evaluation(result), _learner_weights(algo)
     finally:
         algo.stop()
     assert resumed == straight  # the evaluation's envs and actions too

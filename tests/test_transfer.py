@@ -4,10 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import signal
-import subprocess
-import time
 from pathlib import Path
 
 import gymnasium as gym
@@ -115,23 +111,30 @@ def test_transfer_from_a_bad_source_is_one_line_with_the_fix(base_checkpoint, tm
     assert "\n" not in str(error.value)
 
 
-def test_each_transfer_trial_of_the_sweep_loads_the_base_trial_of_its_seed(transfer_sweep):
-    """tuned_examples/sweeps/minigrid_transfer_mt3_mt5.yaml through the console script
-    (conftest.py's transfer_sweep, seeds 0 and 1): each seed transfers from its own base trial."""
-    transferred = sorted((transfer_sweep / "mt5-transfer").glob("*/params.json"))
-    assert len(transferred) == 2
+def test_a_sweep_stopped_between_its_transfer_trials_resumes_every_trial_and_the_experiment_not_reached(transfer_sweep):
+    """conftest.py's transfer_sweep: Ctrl-C after the first transfer trial exits 130 (the trials Tune
+    had not made yet are not finished; the scratch experiment not started), and --resume runs the
+    transfer trials left, each from its own seed's base (Tune keeps no param_space across a restore:
+    without the CLI giving it again, their references stay unresolved), then the scratch experiment;
+    the finished base trials do not run again."""
+    sweep = transfer_sweep
+    assert sweep.interrupted == 130 and 1 <= sweep.transfer_trials_at_stop < 3 and not sweep.scratch_existed_at_stop, sweep
+    assert sweep.resumed.returncode == 0, sweep.resumed.stdout[-2000:] + sweep.resumed.stderr[-2000:]
+    for experiment in ("mt3-comparison", "mt5-transfer", "mt5-scratch"):
+        trials = sorted((sweep.results / experiment).glob("*/result.json"))
+        assert len(trials) == 3 and all(len(t.read_text().splitlines()) == 1 for t in trials), experiment
+    transferred = sorted((sweep.results / "mt5-transfer").glob("*/params.json"))
     for params in transferred:
         config = json.loads(params.read_text())
-        source = config["model_config"]["transfer_from"]
-        base_trial = source.split("/mt3-comparison/")[1].split("/")[0]
-        base_params = json.loads((transfer_sweep / "mt3-comparison" / base_trial / "params.json").read_text())
-        assert (base_params["seed"], base_params["model_config"]["method"]) == (config["seed"], "moore")
-        assert json.loads((params.parent / "result.json").read_text().splitlines()[-1])["training_iteration"] == 1
+        base_trial = Path(config["model_config"]["transfer_from"]).parent
+        assert base_trial.parent == sweep.results / "mt3-comparison"
+        base_config = json.loads((base_trial / "params.json").read_text())
+        assert (base_config["seed"], base_config["model_config"]["method"]) == (config["seed"], "moore")
 
 
-def base_and_transfer_file(transfer_samples: int = 1) -> dict:
+def base_and_transfer_file() -> dict:
     """A tiny experiment file: MOORE (k = 2) on MT3, seeds 0 and 1, then each seed's transfer to the
-    MT5 novel tasks (`transfer_samples` trials a seed); one iteration each, checkpointed at the end."""
+    MT5 novel tasks; one iteration each, checkpointed at the end."""
     small = {"steps_per_task": 32, "minibatch_size_per_task": 16, "num_epochs": 1, "eval_episodes_per_task": 1,
              "evaluation_num_env_runners": 0, "evaluation_parallel_to_training": False, "learner_num_threads": 1}
     model = {"method": "moore", "num_experts": 2}
@@ -140,7 +143,7 @@ def base_and_transfer_file(transfer_samples: int = 1) -> dict:
                  "checkpoint_config": {"checkpoint_at_end": True},
                  "config": {**small, "seed": {"grid_search": [0, 1]}, "model_config": model}},
         "transfer": {"run": "MTPPO", "env": "minigrid/MT5-novel", "stop": {"training_iteration": 1},
-                     "num_samples": transfer_samples, "checkpoint_config": {"checkpoint_at_end": True},
+                     "checkpoint_config": {"checkpoint_at_end": True},
                      "config": {**small, "seed": {"grid_search": [0, 1]},
                                 "model_config": {**model, "transfer_from": {"experiment": "base"}}}},
     }
@@ -158,36 +161,3 @@ def test_a_transfer_source_that_is_not_an_earlier_experiment_or_a_checkpoint_exi
     (tmp_path / "bad.yaml").write_text(json.dumps(spec))
     res = rllib("train", "file", str(tmp_path / "bad.yaml"), "--storage-path", str(tmp_path / "other"), cwd=tmp_path)
     assert res.returncode == 2 and "does not exist" in res.stderr and not (tmp_path / "other").exists()
-
-
-def test_resume_of_a_transfer_experiment_stopped_between_its_trials_finishes_every_trial(tmp_path):
-    """Ctrl-C after the first transfer trial exits 130 (the trials Tune had not made yet are not
-    finished), and --resume runs them, each from its own seed's base checkpoint (Tune keeps no
-    param_space across a restore: without the CLI giving it again, their references stay unresolved)."""
-    from console import RLLIB, cli_env, rllib, signal_session
-
-    (tmp_path / "transfer.yaml").write_text(json.dumps(base_and_transfer_file(transfer_samples=2)))
-    args = ["train", "file", str(tmp_path / "transfer.yaml"), "--local-mode", "--max-concurrent-trials", "1",
-            "--storage-path", str(tmp_path / "results"), "--ray-num-cpus", "2"]
-    transfer = tmp_path / "results" / "transfer"
-    proc = subprocess.Popen([RLLIB, *args], cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            env=cli_env(), start_new_session=True)
-    try:
-        deadline = time.monotonic() + 300
-        while not list(transfer.glob("*/checkpoint_*")) and proc.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.1)
-        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C: the terminal signals the whole group
-        proc.wait(timeout=120)
-    finally:
-        signal_session(proc.pid, signal.SIGKILL)
-    finished = len(list(transfer.glob("*/checkpoint_*")))
-    assert proc.returncode == 130 and 1 <= finished < 4, (proc.returncode, finished)  # stopped between trials
-
-    out = rllib(*args, "--resume", cwd=tmp_path)
-    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
-    params = sorted(transfer.glob("*/params.json"))
-    assert len(params) == 4 and len(list(transfer.glob("*/checkpoint_*"))) == 4
-    for path in params:
-        config = json.loads(path.read_text())
-        base_trial = Path(config["model_config"]["transfer_from"]).parent
-        assert json.loads((base_trial / "params.json").read_text())["seed"] == config["seed"]
