@@ -215,13 +215,15 @@ def test_resumed_run_is_the_same_run(ray_local, tmp_path, make_config):
 # ---------------------------------------------------------------------------------------
 # rllib train file: Ctrl-C, SIGKILL during a checkpoint write, --resume.
 
+# Two trials of the same seed, one after the other: the first, uninterrupted, is the reference of
+# the second, stopped and resumed.
 SMALL_MT3 = """\
 resume-mt3:
   run: MTPPO
   env: minigrid/MT3
   stop: {training_iteration: 4}
   config:
-    seed: 0
+    seed: {grid_search: [0, 0]}
     model_config: {method: moore, num_experts: 2, heads: multi}
     steps_per_task: 32
     minibatch_size_per_task: 16
@@ -275,11 +277,12 @@ def _final_weights(exp_dir: Path) -> dict[str, torch.Tensor]:
     return _last_checkpoint_weights(trial_dir)
 
 
-def _recorded_checkpoint(exp_dir: Path) -> int:
-    """The iteration of the latest checkpoint in Tune's experiment state (what --resume restores)."""
+def _recorded_checkpoint(exp_dir: Path, trial: int = 0) -> int:
+    """The iteration of a trial's latest checkpoint in Tune's experiment state (what --resume restores)."""
     from ray.tune import ExperimentAnalysis, ResultGrid
 
-    result = next(iter(ResultGrid(ExperimentAnalysis(str(exp_dir)))))
+    analysis = ExperimentAnalysis(str(exp_dir))
+    result = next(r for t, r in zip(analysis.trials, ResultGrid(analysis)) if t.trial_id.endswith(f"_{trial:05d}"))
     return max((metrics["training_iteration"] for _, metrics in result.best_checkpoints or []), default=0)
 
 
@@ -320,16 +323,15 @@ def _wait_until_session_stopped(proc: subprocess.Popen, timeout_s: float = 10.0)
 def test_ctrl_c_stops_cleanly_says_how_to_resume_and_the_resumed_run_is_the_same(tmp_path):
     yaml_file = tmp_path / "mt3.yaml"
     yaml_file.write_text(SMALL_MT3)
-    straight = _straight_run(tmp_path, yaml_file)
-
     storage, env = tmp_path / "results", _cli_env(tmp_path)
+    exp_dir = storage / "resume-mt3"
     lines = []
-    proc = subprocess.Popen(_train_args(yaml_file, storage), cwd=tmp_path, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    proc = subprocess.Popen(_train_args(yaml_file, storage) + ["--max-concurrent-trials", "1"], cwd=tmp_path, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
     try:
         for line in proc.stdout:
             lines.append(line)
-            if " | it 2 | " in line:
+            if "_00001 | it 2 | " in line:
                 _kill_group(proc, signal.SIGINT)  # Ctrl-C: the terminal signals the whole group
         proc.wait(timeout=120)
     finally:
@@ -340,13 +342,21 @@ def test_ctrl_c_stops_cleanly_says_how_to_resume_and_the_resumed_run_is_the_same
     assert len(hints) == 1, output[-3000:]
     command = shlex.split(hints[0].split(": ", 2)[2])
     assert command[:3] == ["rllib", "train", "file"] and command[-1] == "--resume"
-    resume_from = _recorded_checkpoint(storage / "resume-mt3")
+    finished_result = next(exp_dir.glob("*_00000_*/result.json"))
+    finished_lines = finished_result.read_text().splitlines()
+    assert len(finished_lines) == 4
+    resume_from = _recorded_checkpoint(exp_dir, trial=1)
     assert resume_from >= 1  # iteration 1's checkpoint was recorded before iteration 2 ended
 
     out = subprocess.run([RLLIB, *command[1:]], cwd="/", env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
-    assert [int(it) for _, it, _ in PROGRESS.findall(out.stdout)] == list(range(resume_from + 1, 5))
-    _assert_same_weights(straight, _final_weights(storage / "resume-mt3"))
+    assert finished_result.read_text().splitlines() == finished_lines  # the finished trial did not run again
+    progress = PROGRESS.findall(out.stdout)
+    assert [(trial, int(it)) for trial, it, _ in progress] == [("00001", it) for it in range(resume_from + 1, 5)]
+    result = json.loads(next(exp_dir.glob("*_00001_*/result.json")).read_text().splitlines()[-1])
+    assert (result["training_iteration"], result["iterations_since_restore"]) == (4, 4 - resume_from)
+    straight, resumed = (_last_checkpoint_weights(next(exp_dir.glob(f"*_{n}_*"))) for n in ("00000", "00001"))
+    _assert_same_weights(straight, resumed)
 
 
 def test_run_killed_while_writing_a_checkpoint_resumes_from_the_last_complete_one(tmp_path):
