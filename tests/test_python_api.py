@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import json
-import os
 import re
 import subprocess
 import sys
 from pathlib import Path
+
+from console import cli_env
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -24,7 +25,7 @@ def python_api_snippets() -> list[str]:
 
 def run_snippets(code: str, cwd: Path) -> subprocess.CompletedProcess:
     """Runs code in a fresh Python process (its own Ray instance) in cwd."""
-    env = {**os.environ, "RAY_ENABLE_UV_RUN_RUNTIME_ENV": "0"}
+    env = cli_env()
     return subprocess.run([sys.executable, "-c", code], cwd=cwd, capture_output=True, text=True, timeout=300, env=env)
 
 

@@ -21,7 +21,7 @@ import ray.tune
 import torch
 
 import crashing_env  # tests/crashing_env.py: registers MiniGrid-CrashOnce-v0
-from console import session_states
+from console import cli_env, session_states
 from test_resume import _assert_same_weights, _last_checkpoint_weights
 from rllib_moore.algorithms.env_runner import RECREATED_ENVS_SEED_STRIDE
 from rllib_moore.algorithms import MTPPOConfig
@@ -112,7 +112,7 @@ def test_killed_run_resumes_from_its_last_checkpoint(tmp_path):
     yaml_file.write_text(SMALL_MT3)
     storage = tmp_path / "results"
     exp_dir = storage / "reliability-kill"
-    env = {**os.environ, "RAY_ENABLE_UV_RUN_RUNTIME_ENV": "0",
+    env = {**cli_env(),
            # Tune snapshots its experiment state (what --resume reads) at most every 10 s by
            # default; 2 s lets a short trial be killed after a snapshot that knows its checkpoints.
            "TUNE_GLOBAL_CHECKPOINT_S": "2"}

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 from scipy import stats
-from console import RLLIB, rllib, rllib_main
+from console import RLLIB, cli_env, rllib, rllib_main
 
 from rllib_moore.analysis.report import common_grid
 from rllib_moore.analysis.statistics import Bootstrap
@@ -60,7 +60,7 @@ def checkpoint_of(sweep: Path, method: str) -> Path:
 
 def report(*args: str, cwd: Path, script: str = RLLIB) -> subprocess.CompletedProcess:
     """`rllib report ...` (or `rllib-moore report ...`): the output, checked to succeed."""
-    env = {**os.environ, "RAY_ENABLE_UV_RUN_RUNTIME_ENV": "0"}
+    env = cli_env()
     out = subprocess.run([script, "report", *args, *REPS], check=False, cwd=cwd, capture_output=True, text=True, timeout=600, env=env)
     assert out.returncode == 0, out.stderr[-3000:]
     return out

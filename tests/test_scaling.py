@@ -21,6 +21,7 @@ from ray.rllib.core import DEFAULT_MODULE_ID
 from ray.rllib.policy.sample_batch import MultiAgentBatch, SampleBatch
 from ray.rllib.utils.numpy import convert_to_numpy
 
+from console import cli_env
 from rllib_moore.algorithms import MTPPOConfig, MTSACConfig
 from rllib_moore.algorithms.mtppo import standardize_per_task
 
@@ -173,7 +174,7 @@ def two_node_cluster(tmp_path):
     existed = current.exists()
     port = free_port()
     address = f"127.0.0.1:{port}"
-    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"} | {"RAY_ENABLE_UV_RUN_RUNTIME_ENV": "0"}
+    env = {k: v for k, v in cli_env().items() if k != "RAY_ADDRESS"}
     common = ["--num-cpus", "1", "--num-gpus", "0", "--block", "--disable-usage-stats"]
     nodes = [subprocess.Popen([ray_cli, "start", "--head", "--port", str(port), "--include-dashboard", "false", *common],
                               env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)]
