@@ -482,10 +482,16 @@ def main(argv: list[str] | None = None) -> int:
         logging.getLogger("ray").setLevel(logging.ERROR)
         os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
     try:
-        return args.func(args)
+        code = args.func(args)
+        sys.stdout.flush()  # a reader that stopped (`rllib list | head`) shows here, inside the try
+        return code
     except UsageError as e:
         print(f"rllib: error: {e}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # End quietly, as a Unix tool does; stdout to /dev/null, or Python's flush at exit fails again.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
 
 
 if __name__ == "__main__":

@@ -160,3 +160,18 @@ def test_list(tmp_path):
     for word in ("minigrid/MT3", "minigrid/MT5", "minigrid/MT7", "metaworld/MT10-rand", "metaworld/MT50-rand",
                  "LavaGapS7", "pick-place", "(50 tasks)", "moore", "moe", "single_expert", "MTPPO"):
         assert word in out.stdout
+
+
+def test_a_reader_that_stops_early_ends_rllib_list_quietly(capsys):
+    """`rllib list | head`: the closed pipe ends the command with status 1 and no traceback."""
+    import contextlib
+    import os
+
+    from rllib_moore.cli import main
+
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # the reader has gone
+    with open(write_end, "w") as closed_pipe, contextlib.redirect_stdout(closed_pipe):
+        code = main(["list"])
+    assert code == 1 and capsys.readouterr().err == ""
+
