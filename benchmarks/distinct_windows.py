@@ -3,7 +3,7 @@
 The views come from random-action rollouts of the MT3 tasks (resets included). For each batch
 size: the fraction of distinct windows, and the median ms of the forward (no grad) and of the
 forward + backward, dense and on windows interleaved in one process, with the learner's 2 torch
-threads. These set FastPaths.distinct_windows_min_rows (rllib_moore/modules/fast_paths.py).
+threads. These set FastPaths.distinct_windows_min_rows (rllib_moore/modules/fast_path_settings.py).
 
     python benchmarks/distinct_windows.py --out benchmarks/results/distinct_windows.json
 """

@@ -2,7 +2,7 @@
 
 1. The actor's forward (no autograd, one thread) at the batch sizes of sampling (one row per
    task) and of the evaluation (up to 16 rows per task), MT3 (k = 2) and MT7 (k = 4), the two
-   forms interleaved; these set FastPaths.numpy_max_rows (rllib_moore/modules/fast_paths.py).
+   forms interleaved; these set FastPaths.numpy_max_rows (rllib_moore/modules/fast_path_settings.py).
 2. What a weight sync costs the numpy actor: a new snapshot and its probe against the torch forward.
 3. An MT3 env runner sampling 2000 vector steps (the tuned example's batch), numpy_inference
    on and off in alternation, in one process.

@@ -70,7 +70,7 @@ class ConvExperts(nn.Module):
 # 12288 windows) holds ~630 distinct ones, a train batch of 6000 views ~700. Running the CNN
 # once per distinct window (a [U, C, 4, 4] batch) and gathering gives the same outputs; the
 # backward of the gather adds the gradients of equal windows (the batch sizes and the fraction
-# from which this pays: FastPaths in modules/fast_paths.py).
+# from which this pays: FastPaths in modules/fast_path_settings.py).
 WINDOW = 4
 
 

@@ -7,7 +7,7 @@ fuses mix_experts into a few C++ loops, forward and backward alike, with the sam
 (benchmarks/mixing.py, mixing.json: 768 rows, k = 2, d = 1024: 16.2 -> 7.1 ms forward + backward;
 1792 rows, k = 4: 116 -> 31 ms; MTSAC's [1280, 4, 400]: 27.6 -> 9.5 ms). Smaller batches (the env
 runners' and the evaluation's few rows) stay eager: a compiled call costs more there than it fuses
-(the threshold: FastPaths.compiled_min_rows, modules/fast_paths.py). Compiling takes ~10 s once per
+(the threshold: FastPaths.compiled_min_rows, modules/fast_path_settings.py). Compiling takes ~10 s once per
 process (one graph for every batch size, one more without autograd). Where Inductor cannot build
 its kernels (no C++ compiler), a warning says so and the eager code runs.
 """
