@@ -47,7 +47,7 @@ def sweep(tmp_path_factory) -> Path:
     """The experiment directory of 2 seeds x {moore, moe}, 2 iterations each, checkpointed."""
     work = tmp_path_factory.mktemp("sweep")
     (work / "sweep.yaml").write_text(SWEEP)
-    out = rllib("train", "file", "sweep.yaml", "--local-mode", "--checkpoint-at-end", "--max-concurrent-trials", "1",
+    out = rllib("train", "file", "sweep.yaml", "--local-mode", "--checkpoint-at-end", "--max-concurrent-trials", "2",
                 "--storage-path", str(work / "results"), "--ray-num-cpus", "2", cwd=work)
     assert out.returncode == 0, out.stderr[-3000:]
     return work / "results" / "sweep"
