@@ -66,6 +66,8 @@ def select_experiments(experiments: dict[str, dict], names: list[str] | None, st
     transfer source left out must have run in storage already (UsageError otherwise)."""
     if names is None:
         return experiments
+    if not names:
+        raise UsageError(f"--experiments names no experiment; name experiments of the file, separated by commas ({', '.join(experiments)})")
     for name in names:
         if name not in experiments:
             raise UsageError(f"--experiments: {unknown_name_message('experiment', name, list(experiments))}; "

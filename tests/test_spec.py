@@ -123,6 +123,8 @@ def test_experiments_selects_in_the_files_order_and_a_left_out_source_must_have_
     assert list(select_experiments(experiments, ["mt7-transfer"], tmp_path)) == ["mt7-transfer"]
     with pytest.raises(UsageError, match="unknown experiment 'mt7-scrach'; did you mean 'mt7-scratch'"):
         select_experiments(experiments, ["mt7-scrach"], tmp_path)
+    with pytest.raises(UsageError, match="--experiments names no experiment"):
+        select_experiments(experiments, [], tmp_path)
 
 
 # The seven inputs of the spec issue, through the command line: exit 2, one line, nothing written.
