@@ -223,7 +223,7 @@ def test_unbalanced_env_counts_are_an_error():
 
 # -- the tuned example through the console script -------------------------------------------------
 
-CLI_SMALL = {**SMALL, "replay_capacity_per_task": 1000, "learner_num_threads": 1}
+CLI_SMALL = {**SMALL, "replay_capacity_per_task": 1000, "learner_num_threads": 1, "eval_envs_per_task": 1}
 
 
 @pytest.fixture(scope="module")
