@@ -72,6 +72,5 @@ def transfer_sweep(tmp_path_factory) -> TransferSweep:
         proc.wait(timeout=120)
     finally:
         signal_session(proc.pid, signal.SIGKILL)
-    stopped = TransferSweep(work / "results", proc.returncode, len(list(transfer.glob("*/checkpoint_*"))),
-                            (work / "results" / "mt5-scratch").exists(), None)
-    return stopped._replace(resumed=rllib(*args, "--resume", cwd=work))
+    at_stop = (proc.returncode, len(list(transfer.glob("*/checkpoint_*"))), (work / "results" / "mt5-scratch").exists())
+    return TransferSweep(work / "results", *at_stop, resumed=rllib(*args, "--resume", cwd=work))

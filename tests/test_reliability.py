@@ -22,7 +22,7 @@ import torch
 
 import crashing_env  # tests/crashing_env.py: registers MiniGrid-CrashOnce-v0
 from console import cli_env, session_states
-from test_resume import _assert_same_weights, _last_checkpoint_weights
+from test_resume import _assert_same_weights, _last_checkpoint_weights, _snapshot
 from rllib_moore.algorithms.env_runner import RECREATED_ENVS_SEED_STRIDE
 from rllib_moore.algorithms import MTPPOConfig
 
@@ -68,19 +68,6 @@ def _train_args(yaml_file: Path, storage: Path) -> list[str]:
 def _session_pids(sid: int) -> list[int]:
     """Live processes of session `sid` (the CLI, and the Ray processes it started)."""
     return [pid for pid, state in session_states(sid).items() if state != "Z"]
-
-
-def _snapshot(exp_dir: Path) -> dict[str, tuple[str, int]]:
-    """What --resume will read: Tune's experiment state, {trial number: (status, iteration
-    of its latest recorded checkpoint, 0 if none)}."""
-    from ray.tune import ExperimentAnalysis, ResultGrid
-
-    analysis = ExperimentAnalysis(str(exp_dir))
-    out = {}
-    for trial, result in zip(analysis.trials, ResultGrid(analysis)):
-        its = [metrics["training_iteration"] for _, metrics in (result.best_checkpoints or [])]
-        out[trial.trial_id.rsplit("_", 1)[1]] = (trial.status, max(its, default=0))
-    return out
 
 
 def _wait_for_snapshot(proc, exp_dir: Path, deadline: float) -> dict:

@@ -277,13 +277,22 @@ def _final_weights(exp_dir: Path) -> dict[str, torch.Tensor]:
     return _last_checkpoint_weights(trial_dir)
 
 
-def _recorded_checkpoint(exp_dir: Path, trial: int = 0) -> int:
-    """The iteration of a trial's latest checkpoint in Tune's experiment state (what --resume restores)."""
+def _snapshot(exp_dir: Path) -> dict[str, tuple[str, int]]:
+    """What --resume will read: Tune's experiment state, {trial number: (status, iteration
+    of its latest recorded checkpoint, 0 if none)}."""
     from ray.tune import ExperimentAnalysis, ResultGrid
 
     analysis = ExperimentAnalysis(str(exp_dir))
-    result = next(r for t, r in zip(analysis.trials, ResultGrid(analysis)) if t.trial_id.endswith(f"_{trial:05d}"))
-    return max((metrics["training_iteration"] for _, metrics in result.best_checkpoints or []), default=0)
+    out = {}
+    for trial, result in zip(analysis.trials, ResultGrid(analysis)):
+        its = [metrics["training_iteration"] for _, metrics in (result.best_checkpoints or [])]
+        out[trial.trial_id.rsplit("_", 1)[1]] = (trial.status, max(its, default=0))
+    return out
+
+
+def _recorded_checkpoint(exp_dir: Path, trial: int = 0) -> int:
+    """The iteration of a trial's latest checkpoint in Tune's experiment state (what --resume restores)."""
+    return _snapshot(exp_dir)[f"{trial:05d}"][1]
 
 
 def _recorded_checkpoint_now(exp_dir: Path) -> int:
