@@ -1,17 +1,10 @@
-"""Reliability (issue #6): a run killed with SIGKILL resumes where its checkpoints left it (MTPPO
-and MTSAC), an env runner whose env crashes is restarted while training goes on (MTPPO and
-MTSAC), and with restart_failed_sub_environments the runner recreates its envs instead."""
+"""Reliability (issue #6): an env runner whose env crashes is restarted while training goes on
+(MTPPO and MTSAC), and with restart_failed_sub_environments the runner recreates its envs instead.
+(A run killed with SIGKILL or stopped with Ctrl-C and resumed: test_resume.py.)"""
 
 from __future__ import annotations
 
-import json
 import os
-import re
-import shutil
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -21,137 +14,10 @@ import ray.tune
 import torch
 
 import crashing_env  # tests/crashing_env.py: registers MiniGrid-CrashOnce-v0
-from console import cli_env, session_states
-from test_resume import _assert_same_weights, _last_checkpoint_weights, _snapshot
 from rllib_moore.algorithms.env_runner import RECREATED_ENVS_SEED_STRIDE
 from rllib_moore.algorithms import MTPPOConfig
 
 TESTS = Path(__file__).resolve().parent
-RLLIB = shutil.which("rllib") or str(Path(sys.executable).with_name("rllib"))
-
-# ---------------------------------------------------------------------------------------
-# Killed and resumed.
-
-# The MT3 tuned example (tuned_examples/minigrid_mt3_moore.yaml), small: 300 env steps an
-# iteration, two trials of the same seed one after the other (the first, uninterrupted, is the
-# reference of the second, killed and resumed).
-SMALL_MT3 = """\
-reliability-kill:
-  run: MTPPO
-  env: minigrid/MT3
-  stop:
-    training_iteration: 6
-  config:
-    seed: {grid_search: [0, 0]}
-    model_config:
-      method: moore
-      num_experts: 2
-      heads: multi
-    steps_per_task: 100
-    minibatch_size_per_task: 64
-    num_epochs: 1
-    eval_episodes_per_task: 1
-    evaluation_num_env_runners: 0
-    evaluation_parallel_to_training: false
-    restart_failed_env_runners: true
-"""
-STEPS_PER_ITERATION = 100 * 3  # SMALL_MT3's env steps an iteration
-PROGRESS = re.compile(r"_(\d{5}) \| it (\d+) \| (\d+) steps")
-
-
-def _train_args(yaml_file: Path, storage: Path) -> list[str]:
-    return [RLLIB, "train", "file", str(yaml_file), "--local-mode", "--checkpoint-freq", "1",
-            "--max-concurrent-trials", "1", "--stop", '{"training_iteration": 6}',
-            "--storage-path", str(storage), "--ray-num-cpus", "2"]
-
-
-def _session_pids(sid: int) -> list[int]:
-    """Live processes of session `sid` (the CLI, and the Ray processes it started)."""
-    return [pid for pid, state in session_states(sid).items() if state != "Z"]
-
-
-def _wait_for_snapshot(proc, exp_dir: Path, deadline: float) -> dict:
-    """Waits until Tune's experiment state has trial 00000 finished and >= 2 checkpoints of
-    trial 00001 (then --resume has something to continue from)."""
-    state_mtime, snap = None, {}
-    while time.monotonic() < deadline:
-        assert proc.poll() is None, "the run ended before it could be killed; make it longer"
-        files = list(exp_dir.glob("experiment_state-*.json"))
-        mtime = max((f.stat().st_mtime for f in files), default=None)
-        if mtime is not None and mtime != state_mtime:
-            try:
-                snap = _snapshot(exp_dir)
-                state_mtime = mtime
-            except Exception:  # a state file being written: read it again
-                pass
-            if snap.get("00000", ("", 0))[0] == "TERMINATED" and snap.get("00001", ("", 0))[1] >= 2:
-                return snap
-        time.sleep(0.3)
-    raise AssertionError(f"no experiment state with 2 checkpoints of trial 00001 in time: {snap}")
-
-
-def test_killed_run_resumes_from_its_last_checkpoint(tmp_path):
-    """MTPPO, two trials of one seed one after the other, SIGKILL in the second: it resumes from its
-    last recorded checkpoint and ends with the first's weights, bit for bit. (MTSAC killed and
-    resumed, its replay back: test_resume.py's kill during a checkpoint write.)"""
-    steps_per_iter = STEPS_PER_ITERATION
-    yaml_file = tmp_path / "small.yaml"
-    yaml_file.write_text(SMALL_MT3)
-    storage = tmp_path / "results"
-    exp_dir = storage / "reliability-kill"
-    env = {**cli_env(),
-           # Tune snapshots its experiment state (what --resume reads) at most every 10 s by
-           # default; 2 s lets a short trial be killed after a snapshot that knows its checkpoints.
-           "TUNE_GLOBAL_CHECKPOINT_S": "2"}
-    first_out = tmp_path / "first.out"
-    with open(first_out, "w") as out:
-        proc = subprocess.Popen(_train_args(yaml_file, storage), cwd=tmp_path, env=env,
-                                stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
-    try:
-        _wait_for_snapshot(proc, exp_dir, deadline=time.monotonic() + 240)
-        checkpoints_at_kill = sorted(exp_dir.glob("*_00001_*/checkpoint_*"))
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=30)
-        for _ in range(50):  # the whole Ray instance goes with it
-            if not _session_pids(proc.pid):
-                break
-            time.sleep(0.2)
-        assert not _session_pids(proc.pid), "processes of the killed run are still alive"
-    finally:
-        for pid in _session_pids(proc.pid):
-            os.kill(pid, signal.SIGKILL)
-    assert proc.returncode == -signal.SIGKILL
-    assert len(checkpoints_at_kill) >= 2
-
-    snap = _snapshot(exp_dir)  # the experiment state the kill left behind
-    assert snap["00000"] == ("TERMINATED", 6)
-    resume_from = snap["00001"][1]
-    assert resume_from >= 2
-    finished_result = next(exp_dir.glob("*_00000_*/result.json"))
-    finished_lines = finished_result.read_text().splitlines()
-    assert len(finished_lines) == 6
-
-    out = subprocess.run(_train_args(yaml_file, storage) + ["--resume"], cwd=tmp_path, env=env,
-                         capture_output=True, text=True, timeout=240)
-    assert out.returncode == 0, out.stderr[-3000:]
-
-    # The finished trial did not run again.
-    assert finished_result.read_text().splitlines() == finished_lines
-    progress = [(trial, int(it), int(steps)) for trial, it, steps in PROGRESS.findall(out.stdout)]
-    # Under load the kill can land after trial 00001's last iteration but before Tune recorded it
-    # finished: its last recorded checkpoint is then iteration 6, and the resume has nothing to run.
-    assert (progress or resume_from == 6) and all(trial == "00001" for trial, _, _ in progress), out.stdout[-3000:]
-    # The killed trial continued from its last recorded checkpoint, counters included.
-    assert [it for _, it, _ in progress] == list(range(resume_from + 1, 7))
-    assert [steps for _, _, steps in progress] == [it * steps_per_iter for _, it, _ in progress]
-    result = json.loads(next(exp_dir.glob("*_00001_*/result.json")).read_text().splitlines()[-1])
-    assert result["training_iteration"] == 6
-    assert result["num_env_steps_sampled_lifetime"] == 6 * steps_per_iter
-    assert result["iterations_since_restore"] == (6 - resume_from if resume_from < 6 else 6)
-    assert _snapshot(exp_dir) == {"00000": ("TERMINATED", 6), "00001": ("TERMINATED", 6)}
-    straight, resumed = (_last_checkpoint_weights(next(exp_dir.glob(f"*_{n}_*"))) for n in ("00000", "00001"))
-    _assert_same_weights(straight, resumed)
-
 
 # ---------------------------------------------------------------------------------------
 # A crashing env runner.

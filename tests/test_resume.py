@@ -239,7 +239,7 @@ resume-wide:
   env: metaworld/MT10-rand
   stop: {training_iteration: 4}
   config:
-    seed: 0
+    seed: {grid_search: [0, 0]}  # trial 00000 runs straight through: the reference of 00001
     env_config: {tasks: ["wide_env:WideObs-v0", "wide_env:WideObs-v0"]}
     model_config: {method: moore, num_experts: 2, expert_hidden: [16]}
     steps_per_iteration: 50
@@ -271,12 +271,6 @@ def _last_checkpoint_weights(trial_dir: Path) -> dict[str, torch.Tensor]:
     return _weights(load_policy(last).module)
 
 
-def _final_weights(exp_dir: Path) -> dict[str, torch.Tensor]:
-    """The module weights of the experiment's (one trial's) last checkpoint."""
-    (trial_dir,) = {p.parent for p in exp_dir.glob("*/checkpoint_*")}
-    return _last_checkpoint_weights(trial_dir)
-
-
 def _snapshot(exp_dir: Path) -> dict[str, tuple[str, int]]:
     """What --resume will read: Tune's experiment state, {trial number: (status, iteration
     of its latest recorded checkpoint, 0 if none)}."""
@@ -295,20 +289,12 @@ def _recorded_checkpoint(exp_dir: Path, trial: int = 0) -> int:
     return _snapshot(exp_dir)[f"{trial:05d}"][1]
 
 
-def _recorded_checkpoint_now(exp_dir: Path) -> int:
+def _recorded_checkpoint_now(exp_dir: Path, trial: int = 0) -> int:
     """_recorded_checkpoint, or 0 while Tune has not written (or is writing) its experiment state."""
     try:
-        return _recorded_checkpoint(exp_dir) if list(exp_dir.glob("experiment_state-*.json")) else 0
+        return _recorded_checkpoint(exp_dir, trial) if list(exp_dir.glob("experiment_state-*.json")) else 0
     except Exception:  # a state file in the middle of being written: read it again later
         return 0
-
-
-def _straight_run(tmp_path: Path, yaml_file: Path) -> dict[str, torch.Tensor]:
-    storage = tmp_path / "straight"
-    out = subprocess.run(_train_args(yaml_file, storage), cwd=tmp_path, env=_cli_env(tmp_path),
-                         capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
-    return _final_weights(storage / yaml_file.read_text().split(":", 1)[0])
 
 
 def _kill_group(proc: subprocess.Popen, sig: int) -> None:
@@ -369,19 +355,21 @@ def test_ctrl_c_stops_cleanly_says_how_to_resume_and_the_resumed_run_is_the_same
 
 
 def test_run_killed_while_writing_a_checkpoint_resumes_from_the_last_complete_one(tmp_path):
+    """MTSAC, two trials of one seed one after the other; SIGKILL in the middle of the second's
+    replay write: --resume continues it from its last recorded checkpoint, replay included, leaves
+    the finished trial alone, and it ends with the first's weights, bit for bit."""
     yaml_file = tmp_path / "wide.yaml"
     yaml_file.write_text(WIDE_SAC)
-    straight = _straight_run(tmp_path, yaml_file)
-
     storage, env = tmp_path / "results", _cli_env(tmp_path)
     exp_dir = storage / "resume-wide"
+    args = _train_args(yaml_file, storage) + ["--max-concurrent-trials", "1"]
     with open(tmp_path / "killed.out", "w") as log:
-        proc = subprocess.Popen(_train_args(yaml_file, storage), cwd=tmp_path, env=env, stdout=log,
-                                stderr=subprocess.STDOUT, start_new_session=True)
+        proc = subprocess.Popen(args, cwd=tmp_path, env=env, stdout=log, stderr=subprocess.STDOUT,
+                                start_new_session=True)
     try:
-        # First a checkpoint in Tune's experiment state, then the next replay write: kill in it.
+        # First a checkpoint of trial 00001 in Tune's experiment state, then its next replay write: kill in it.
         deadline = time.monotonic() + 240
-        while not _recorded_checkpoint_now(exp_dir):
+        while not _recorded_checkpoint_now(exp_dir, trial=1):
             assert proc.poll() is None and time.monotonic() < deadline, (tmp_path / "killed.out").read_text()[-3000:]
             time.sleep(0.3)
         # Stop the run as soon as a write is seen; if it stopped in the middle of it, kill it there,
@@ -404,14 +392,20 @@ def test_run_killed_while_writing_a_checkpoint_resumes_from_the_last_complete_on
         signal_session(proc.pid, signal.SIGKILL)
     killed_in = partial[0].parent
     assert not (killed_in / REPLAY_STATE_FILE).exists()  # the kill came in the middle of the write
-    resume_from = _recorded_checkpoint(exp_dir)
+    snap = _snapshot(exp_dir)  # the experiment state the kill left behind
+    assert snap["00000"] == ("TERMINATED", 4)
+    resume_from = snap["00001"][1]
     assert 1 <= resume_from < 4
+    finished_result = next(exp_dir.glob("*_00000_*/result.json"))
+    finished_lines = finished_result.read_text().splitlines()
 
-    out = subprocess.run(_train_args(yaml_file, storage) + ["--resume"], cwd=tmp_path, env=env,
-                         capture_output=True, text=True, timeout=300)
+    out = subprocess.run(args + ["--resume"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
-    progress = [(int(it), int(steps)) for _, it, steps in PROGRESS.findall(out.stdout)]
-    assert progress == [(it, it * 100) for it in range(resume_from + 1, 5)]
-    last = json.loads(next(exp_dir.glob("*/result.json")).read_text().splitlines()[-1])
+    assert finished_result.read_text().splitlines() == finished_lines  # the finished trial did not run again
+    progress = [(trial, int(it), int(steps)) for trial, it, steps in PROGRESS.findall(out.stdout)]
+    assert progress == [("00001", it, it * 100) for it in range(resume_from + 1, 5)]
+    last = json.loads(next(exp_dir.glob("*_00001_*/result.json")).read_text().splitlines()[-1])
     assert last["replay_transitions_per_task"] == 4 * 50  # the replay came back with the checkpoint
-    _assert_same_weights(straight, _final_weights(exp_dir))
+    assert last["iterations_since_restore"] == 4 - resume_from
+    straight, resumed = (_last_checkpoint_weights(next(exp_dir.glob(f"*_{n}_*"))) for n in ("00000", "00001"))
+    _assert_same_weights(straight, resumed)
