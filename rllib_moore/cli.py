@@ -18,7 +18,8 @@ from pathlib import Path
 from rllib_moore.errors import UsageError
 
 # Each command imports what it needs when it runs: `rllib report` and `rllib list` start without
-# the algorithms (spec.py imports them), Ray and Tune, and a bad path's error comes at once.
+# the algorithms, Ray and Tune, and a bad path, option or YAML file is refused at once (spec.py
+# loads the algorithms only to check an experiment's run and config).
 
 
 # ---------------------------------------------------------------------------------------

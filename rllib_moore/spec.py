@@ -30,7 +30,6 @@ from typing import Any
 
 import yaml
 
-from rllib_moore.algorithms import ALGORITHMS
 from rllib_moore.errors import UsageError
 from rllib_moore.rules import SettingError, integer, unknown_name_message
 
@@ -162,6 +161,8 @@ def check_experiment(name: str, spec: Any, earlier: list[str] = ()) -> None:
 
 
 def _check_experiment(spec: Any, earlier: list[str]) -> None:
+    from rllib_moore.algorithms import ALGORITHMS  # here, not at the top: a bad file or option fails before torch loads
+
     if not isinstance(spec, dict):
         raise SettingError("must be a mapping with run, env, stop and config keys; see README.md 'YAML schema'")
     for key in spec:
@@ -257,6 +258,7 @@ def without_transfer_references(variant: dict) -> dict:
 
 def build_config(run: str, env: str, variant: dict):
     """The validated AlgorithmConfig of one grid variant (SettingError where it cannot train)."""
+    from rllib_moore.algorithms import ALGORITHMS
     from rllib_moore.algorithms.checks import check_not_derived
 
     config = ALGORITHMS[run].get_default_config()
@@ -326,6 +328,8 @@ def check_trials_fit(name: str, spec: dict, *, num_cpus: int, num_gpus: int | No
     if num_gpus is not None:
         available["GPU"] = num_gpus
     option = {"CPU": "--ray-num-cpus", "GPU": "--ray-num-gpus"}
+    from rllib_moore.algorithms import ALGORITHMS
+
     logging.disable(logging.WARNING)  # RLlib's validate() warns about its API stack
     try:
         variants = expand_grid(config_with_run_options(spec, local_mode=local_mode, num_gpus=num_gpus))
