@@ -17,6 +17,30 @@ import ray
 from rllib_moore.envs import get_task_set, register_envs
 
 
+# The suite runs on two pytest-xdist workers (`-n 2 --dist loadgroup`, README's test command). Each
+# test module is one group, on one worker, so that its module fixtures run once; the modules that
+# share a session fixture (transfer_sweep) are one group for the same reason. Groups are handed out
+# in the order of the items: the slowest first (their times in a serial run, --durations), so that
+# no long group starts last while the other worker sits idle.
+SHARED_SESSION_FIXTURES = ("transfer_sweep",)
+SLOWEST_GROUPS_FIRST = ("transfer_sweep", "test_resume", "test_mtsac", "test_scaling", "test_cli",
+                        "test_python_api", "test_reliability", "test_metaworld_fidelity")
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    """Marks every test with its xdist group (its module, or the session fixture it shares) and
+    puts the slowest groups first."""
+    group_of_module = {item.module.__name__: item.module.__name__ for item in items}
+    for item in items:
+        for fixture in SHARED_SESSION_FIXTURES:
+            if fixture in item.fixturenames:
+                group_of_module[item.module.__name__] = fixture
+    rank = {group: i for i, group in enumerate(SLOWEST_GROUPS_FIRST)}
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(group_of_module[item.module.__name__]))
+    items.sort(key=lambda item: rank.get(group_of_module[item.module.__name__], len(rank)))
+
+
 @pytest.fixture(scope="module")
 def ray_local():
     """A small local Ray instance with the task sets registered, for one test module."""
