@@ -324,12 +324,12 @@ def checkpoint_config_kwargs(spec: dict) -> dict:
 def check_trials_fit(name: str, spec: dict, *, num_cpus: int, num_gpus: int | None, local_mode: bool) -> None:
     """UsageError if a trial needs more CPUs (or GPUs) than a local Ray instance will have: Tune would
     otherwise leave it pending forever. GPUs are checked only where num_gpus is given."""
+    from rllib_moore.algorithms import ALGORITHMS
+
     available = {"CPU": num_cpus}
     if num_gpus is not None:
         available["GPU"] = num_gpus
     option = {"CPU": "--ray-num-cpus", "GPU": "--ray-num-gpus"}
-    from rllib_moore.algorithms import ALGORITHMS
-
     logging.disable(logging.WARNING)  # RLlib's validate() warns about its API stack
     try:
         variants = expand_grid(config_with_run_options(spec, local_mode=local_mode, num_gpus=num_gpus))
