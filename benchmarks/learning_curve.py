@@ -13,15 +13,15 @@ from pathlib import Path
 
 from ray.rllib.utils.metrics import ENV_RUNNER_SAMPLING_TIMER, LEARNER_UPDATE_TIMER
 
-from rllib_moore.algorithms.mtsac import ITERATION_TOTAL
+from rllib_moore.algorithms.common import ITERATION_TOTAL
 
 
 def time_split(result: dict) -> dict:
     """An iteration's wall-clock split, in seconds: sampling and updates are the exact sums over the
-    iteration where the run logs them (MTSAC's `<timer>_iteration_s`), else estimated as RLlib's
-    per-call EMA x training_step calls (MTSAC: one sample call and one learner update each), which
-    misjudges an iteration whose speed changes. Evaluation (RLlib's EMA over iterations) runs in
-    parallel to training and overlaps the rest."""
+    iteration where the run logs them (`<timer>_iteration_s`: MTSAC's, and MTPPO's since it has its own
+    training_step), else estimated as RLlib's per-call EMA x training_step calls (one sample call and
+    one learner update each), which misjudges an iteration whose speed changes. Evaluation (RLlib's
+    EMA over iterations) runs in parallel to training and overlaps the rest."""
     timers = result.get("timers") or {}
     calls = result.get("num_training_step_calls_per_iteration") or 0
     exact = f"{ENV_RUNNER_SAMPLING_TIMER}{ITERATION_TOTAL}" in timers

@@ -130,6 +130,28 @@ def test_one_iteration_updates_actor_and_critic():
         algo.stop()
 
 
+def test_timers_sum_each_iteration_exactly():
+    """Beside RLlib's EMA timers (a mean over iterations), MTPPO logs each timer's seconds in this
+    iteration alone, and benchmarks/learning_curve.py's split reads them."""
+    from ray.rllib.utils.metrics import ENV_RUNNER_SAMPLING_TIMER, LEARNER_UPDATE_TIMER, SYNCH_WORKER_WEIGHTS_TIMER
+
+    from rllib_moore.algorithms.common import ITERATION_TOTAL
+
+    algo = small_config().evaluation(evaluation_interval=None).build_algo()
+    try:
+        for _ in range(3):
+            result = algo.train()
+            timers = result["timers"]
+            totals = {t: timers[t + ITERATION_TOTAL] for t in (ENV_RUNNER_SAMPLING_TIMER, LEARNER_UPDATE_TIMER,
+                                                               SYNCH_WORKER_WEIGHTS_TIMER)}
+            assert all(v > 0 for v in totals.values()), totals
+            # One call of each per iteration: the sums are this iteration's, not a running total.
+            assert sum(totals.values()) <= result["time_this_iter_s"], (totals, result["time_this_iter_s"])
+            assert sum(totals.values()) >= 0.5 * result["time_this_iter_s"], (totals, result["time_this_iter_s"])
+    finally:
+        algo.stop()
+
+
 @pytest.mark.parametrize("full_batch", [True, False])
 def test_critic_steps_once_per_epoch_with_full_batch_else_once_per_minibatch(full_batch):
     """critic_num_epochs = num_epochs = 2: without full batch the critic steps with every actor minibatch."""

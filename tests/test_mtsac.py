@@ -191,7 +191,7 @@ def test_timers_sum_each_iteration_exactly():
     from ray.rllib.utils.metrics import ENV_RUNNER_SAMPLING_TIMER, LEARNER_UPDATE_TIMER, REPLAY_BUFFER_SAMPLE_TIMER
 
     from console import ROOT
-    from rllib_moore.algorithms.mtsac import ITERATION_TOTAL
+    from rllib_moore.algorithms.common import ITERATION_TOTAL
 
     spec = importlib.util.spec_from_file_location("learning_curve", ROOT / "benchmarks" / "learning_curve.py")
     learning_curve = importlib.util.module_from_spec(spec)

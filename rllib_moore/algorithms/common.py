@@ -2,13 +2,34 @@
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+from typing import Iterator
+
 from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
+from ray.rllib.utils.metrics import TIMERS
+from ray.rllib.utils.metrics.metrics_logger import MetricsLogger
 
 from rllib_moore.algorithms.callbacks import PerTaskMetricsCallback
 from rllib_moore.algorithms.checks import check_config_dict
 from rllib_moore.algorithms.env_runner import MultiTaskEnvRunner
 from rllib_moore.algorithms.evaluation import evaluate_per_task
 from rllib_moore.envs.multitask import TASK_SET_BUILDERS, register_task_set, task_set_of
+
+
+# results["timers"][<RLlib timer> + ITERATION_TOTAL]: the timer's exact sum over the iteration, in
+# seconds. RLlib's own timer is an EMA of one call's duration, and EMA x calls misjudges an iteration
+# whose speed changes (shared cores: an MT10 iteration's updates by about 20%).
+ITERATION_TOTAL = "_iteration_s"
+
+
+@contextmanager
+def timed(metrics: MetricsLogger, timer: str) -> Iterator[None]:
+    """RLlib's timer `timer` (EMA of a call) and its sum over the iteration (`timer` + ITERATION_TOTAL)."""
+    with (
+        metrics.log_time((TIMERS, timer)),
+        metrics.log_time((TIMERS, timer + ITERATION_TOTAL), reduce="sum", clear_on_reduce=True),
+    ):
+        yield
 
 
 class MultiTaskConfigMixin:

@@ -28,17 +28,34 @@ import torch
 from ray.rllib.algorithms.ppo import PPO, PPOConfig
 from ray.rllib.algorithms.ppo.torch.ppo_torch_learner import PPOTorchLearner
 from ray.rllib.connectors.connector_v2 import ConnectorV2
+from ray.rllib.core import ALL_MODULES
 from ray.rllib.core.columns import Columns
 from ray.rllib.core.rl_module.apis import ValueFunctionAPI
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 from ray.rllib.evaluation.postprocessing import Postprocessing
+from ray.rllib.execution.rollout_ops import synchronous_parallel_sample
 from ray.rllib.policy.sample_batch import SampleBatch
 from ray.rllib.utils.annotations import override
+from ray.rllib.utils.metrics import (
+    ENV_RUNNER_RESULTS,
+    ENV_RUNNER_SAMPLING_TIMER,
+    LEARNER_RESULTS,
+    LEARNER_UPDATE_TIMER,
+    NUM_ENV_STEPS_SAMPLED_LIFETIME,
+    NUM_MODULE_STEPS_TRAINED_LIFETIME,
+    SYNCH_WORKER_WEIGHTS_TIMER,
+)
 from ray.rllib.utils.numpy import convert_to_numpy
 from ray.rllib.utils.postprocessing.value_predictions import compute_value_targets
 
 from rllib_moore.algorithms.checks import check_config
-from rllib_moore.algorithms.common import MultiTaskConfigMixin, balance_envs, register_env_of, set_multitask_defaults
+from rllib_moore.algorithms.common import (
+    MultiTaskConfigMixin,
+    balance_envs,
+    register_env_of,
+    set_multitask_defaults,
+    timed,
+)
 from rllib_moore.algorithms.distributed import (
     average_over_learners, broadcast_from_first_learner, max_over_learners, num_learner_processes, sum_over_learners,
 )
@@ -561,3 +578,35 @@ class MTPPO(ResumableRun, EvaluatedWeightsSteps, PPO):
     @override(PPO)
     def get_default_config(cls) -> MTPPOConfig:
         return MTPPOConfig()
+
+    @override(PPO)
+    def training_step(self) -> None:
+        """RLlib PPO's step (sample a full batch, update, sync weights), its timers also summed
+        over the iteration (`timers/<timer>_iteration_s`, as MTSAC's)."""
+        cfg = self.config
+        with timed(self.metrics, ENV_RUNNER_SAMPLING_TIMER):
+            episodes, env_runner_results = synchronous_parallel_sample(
+                worker_set=self.env_runner_group, max_env_steps=cfg.total_train_batch_size,
+                sample_timeout_s=cfg.sample_timeout_s, _uses_new_env_runners=True, _return_metrics=True,
+            )
+            if not episodes:  # every env runner failed: no update this iteration
+                return
+            self.metrics.aggregate(env_runner_results, key=ENV_RUNNER_RESULTS)
+        with timed(self.metrics, LEARNER_UPDATE_TIMER):
+            learner_results = self.learner_group.update(
+                episodes=episodes,
+                timesteps={
+                    NUM_ENV_STEPS_SAMPLED_LIFETIME: self.metrics.peek(
+                        (ENV_RUNNER_RESULTS, NUM_ENV_STEPS_SAMPLED_LIFETIME)),
+                    NUM_MODULE_STEPS_TRAINED_LIFETIME: self.metrics.peek(
+                        (LEARNER_RESULTS, ALL_MODULES, NUM_MODULE_STEPS_TRAINED_LIFETIME), default=0),
+                },
+                num_epochs=cfg.num_epochs, minibatch_size=cfg.minibatch_size,
+                shuffle_batch_per_epoch=cfg.shuffle_batch_per_epoch,
+            )
+            self.metrics.aggregate(learner_results, key=LEARNER_RESULTS)
+        with timed(self.metrics, SYNCH_WORKER_WEIGHTS_TIMER):
+            self.env_runner_group.sync_weights(
+                from_worker_or_learner_group=self.learner_group,
+                policies=set(learner_results[0]) - {ALL_MODULES}, inference_only=True,
+            )

@@ -18,8 +18,7 @@ What differs from RLlib's SAC, and why (the authors' settings: docs/authors_sett
 from __future__ import annotations
 
 import os
-from contextlib import contextmanager
-from typing import Any, Iterator
+from typing import Any
 
 import torch
 from ray.rllib.algorithms.sac import SAC, SACConfig
@@ -39,12 +38,16 @@ from ray.rllib.utils.metrics import (
     REPLAY_BUFFER_ADD_DATA_TIMER,
     REPLAY_BUFFER_SAMPLE_TIMER,
     SYNCH_WORKER_WEIGHTS_TIMER,
-    TIMERS,
 )
-from ray.rllib.utils.metrics.metrics_logger import MetricsLogger
 
 from rllib_moore.algorithms.checks import check_config
-from rllib_moore.algorithms.common import MultiTaskConfigMixin, balance_envs, register_env_of, set_multitask_defaults
+from rllib_moore.algorithms.common import (
+    MultiTaskConfigMixin,
+    balance_envs,
+    register_env_of,
+    set_multitask_defaults,
+    timed,
+)
 from rllib_moore.algorithms.evaluation import EvaluatedWeightsSteps
 from rllib_moore.algorithms.guards import NonFiniteUpdateGuard
 from rllib_moore.algorithms.paco_maskout import KeepAllRows, TaskLossMaskout
@@ -62,10 +65,6 @@ TRANSITIONS_PER_TASK = "replay_transitions_per_task"  # result key: transitions 
 # minibatch of one update call is on the same side of actor_warmup_per_task).
 FIRST_UPDATE_TRANSITIONS = "transitions_per_task_at_first_update"
 WARMING_UP_OPTIMIZERS = ("actor", "alpha")  # skipped while the transitions per task <= actor_warmup_per_task
-# results["timers"][<RLlib timer> + ITERATION_TOTAL]: the timer's exact sum over the iteration, in
-# seconds. RLlib's own timer is an EMA of one call's duration, and EMA x calls misjudges an iteration
-# whose speed changes (shared cores: an MT10 iteration's updates by about 20%).
-ITERATION_TOTAL = "_iteration_s"
 
 
 class MTSACConfig(MultiTaskConfigMixin, SACConfig):
@@ -261,16 +260,6 @@ def update_segments(first: int, last: int, actor_warmup: int) -> list[tuple[int,
         return []
     split = min(max(actor_warmup + 1, first), last + 1)  # the first update that trains the actor
     return [(start, end - start) for start, end in ((first, split), (split, last + 1)) if end > start]
-
-
-@contextmanager
-def timed(metrics: MetricsLogger, timer: str) -> Iterator[None]:
-    """RLlib's timer `timer` (EMA of a call) and its sum over the iteration (`timer` + ITERATION_TOTAL)."""
-    with (
-        metrics.log_time((TIMERS, timer)),
-        metrics.log_time((TIMERS, timer + ITERATION_TOTAL), reduce="sum", clear_on_reduce=True),
-    ):
-        yield
 
 
 class MTSAC(ResumableRun, EvaluatedWeightsSteps, SAC):
