@@ -12,7 +12,9 @@ What differs from RLlib's PPO, and why (the authors' settings: docs/authors_sett
 - every iteration samples `steps_per_task` vector steps, one env step per task each, and
   minibatches hold `minibatch_size_per_task` x n_tasks samples;
 - evaluation: `eval_episodes_per_task` episodes per task, stochastic policy,
-  undiscounted return (rllib_moore/algorithms/evaluation.py).
+  undiscounted return (rllib_moore/algorithms/evaluation.py);
+- the training step is RLlib PPO's (sample, update, sync weights) written out, so that each timer
+  is also summed over the iteration (`timers/<timer>_iteration_s`).
 
 Baselines, off by default: `pcgrad` (PCGrad on the per-task losses, rllib_moore/algorithms/pcgrad.py;
 the full-batch critic projects the per-task gradients of the whole batch) and `cosine_loss_coeff`
