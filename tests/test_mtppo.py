@@ -132,7 +132,7 @@ def test_one_iteration_updates_actor_and_critic():
 
 def test_timers_sum_each_iteration_exactly():
     """Beside RLlib's EMA timers (a mean over iterations), MTPPO logs each timer's seconds in this
-    iteration alone, and benchmarks/learning_curve.py's split reads them."""
+    iteration alone."""
     from ray.rllib.utils.metrics import ENV_RUNNER_SAMPLING_TIMER, LEARNER_UPDATE_TIMER, SYNCH_WORKER_WEIGHTS_TIMER
 
     from rllib_moore.algorithms.common import ITERATION_TOTAL
