@@ -1,4 +1,5 @@
-"""What MTPPO and MTSAC configs share: multi-task sampling, evaluation and fault-tolerance defaults."""
+"""What MTPPO and MTSAC share: multi-task sampling, evaluation and fault-tolerance defaults, and the
+per-iteration timers of their training steps."""
 
 from __future__ import annotations
 
