@@ -305,7 +305,7 @@ def list_things(args: argparse.Namespace) -> int:
     from rllib_moore.algorithms import ALGORITHMS
     from rllib_moore.envs.multitask import TASK_SET_BUILDERS, get_task_set
     from rllib_moore.modules.config import HEAD_KINDS
-    from rllib_moore.modules.methods import METHOD_BUILDERS
+    from rllib_moore.modules.methods import METHODS
 
     print("task sets (env):")
     for name in TASK_SET_BUILDERS:
@@ -313,7 +313,9 @@ def list_things(args: argparse.Namespace) -> int:
         shown = ", ".join(names[:10]) + (f", ... ({len(names)} tasks)" if len(names) > 10 else "")
         print(f"  {name:<20} {shown}")
     print("  or any list of gymnasium ids: config.env_config.tasks: [MiniGrid-Empty-5x5-v0, ...]")
-    print(f"methods (model_config.method): {', '.join(METHOD_BUILDERS)}")
+    print("methods (model_config.method):")
+    for m in METHODS.values():
+        print(f"  {m.name:<20} {m.summary}")
     print(f"heads (model_config.heads): {', '.join(HEAD_KINDS)}")
     print(f"algorithms (run): {', '.join(ALGORITHMS)}")
     if args.params:
@@ -331,10 +333,10 @@ PARAMS_TASK_SETS = {
     "metaworld/MT50-rand": ("MTSAC", 6, "metaworld/MT10-rand"),
     "minigrid/MT3": ("MTPPO", 2, "minigrid/MT3"),
 }
-PARAMS_BASELINES = {
-    "MTSAC": {"mtsac": {"method": "single_expert", "heads": "single", "task_id_in_input": True},
-              "mtmhsac": {"method": "single_expert", "heads": "multi", "task_id_in_input": True}},
-    "MTPPO": {},  # MTPPO is single_expert's default network
+PARAMS_BASELINES = {  # the one-expert network (modules/moore.py's SINGLE_EXPERT) with these settings
+    "MTSAC": {"mtsac": {"heads": "single", "task_id_in_input": True},
+              "mtmhsac": {"heads": "multi", "task_id_in_input": True}},
+    "MTPPO": {},  # MTPPO is the one-expert method's default network
 }
 
 
@@ -372,31 +374,23 @@ def _numel(net) -> int:
 
 def format_parameter_counts() -> str:
     """The table of `rllib list --params`: every method's and baseline's actor and critic parameters."""
-    from rllib_moore.modules.config import NetworkConfig
-    from rllib_moore.modules.methods import METHOD_BUILDERS
+    from rllib_moore.modules.methods import METHODS, network_config
+    from rllib_moore.modules.moore import SINGLE_EXPERT
 
     lines = ["parameters (default settings, num_experts as the tuned examples; critics: MTSAC's twin Q "
              "networks together, MTPPO's value network; size: experts k, PaCo's parameter sets K, "
              "Soft-Modules' layers x modules):",
              f"  {'task set':<20} {'method':<14} {'size':>5} {'actor':>11} {'critics':>11} {'total':>11}"]
     for env, (algorithm, k, like) in PARAMS_TASK_SETS.items():
-        rows = {m: {"method": m, "num_experts": k} for m in METHOD_BUILDERS} | PARAMS_BASELINES[algorithm]
+        baselines = {name: {"method": SINGLE_EXPERT.name, **settings} for name, settings in PARAMS_BASELINES[algorithm].items()}
+        rows = {m: {"method": m, "num_experts": k} for m in METHODS} | baselines
         spaces = _spaces(env, like)
         for name, model_config in rows.items():
             actor, critics = parameter_counts(algorithm, env, model_config, spaces)
-            size = _network_size(NetworkConfig.from_model_config(model_config, tuple(METHOD_BUILDERS)))
+            cfg = network_config(model_config)
+            size = METHODS[cfg.method].size(cfg)
             lines.append(f"  {env:<20} {name:<14} {size:>5} {actor:>11,} {critics:>11,} {actor + critics:>11,}")
     return "\n".join(lines)
-
-
-def _network_size(cfg) -> str:
-    """What sets a method's size: 'K=5' (PaCo's parameter sets), '2x2' (Soft-Modules' layers x
-    modules per layer), else its number of experts k."""
-    if cfg.method == "paco":
-        return f"K={cfg.num_parameter_sets}"
-    if cfg.method == "soft_modules":
-        return f"{cfg.num_layers}x{cfg.num_modules}"
-    return str(cfg.k)
 
 
 def report(args: argparse.Namespace) -> int:

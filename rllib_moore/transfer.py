@@ -11,7 +11,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from rllib_moore.modules.config import NetworkConfig, current_name
+from rllib_moore.modules.config import NetworkConfig
+from rllib_moore.modules.methods import current_name
 
 
 def find_base_checkpoint(experiment_dir: str, config: dict) -> str:

@@ -12,16 +12,18 @@ from ray.rllib.core.rl_module.rl_module import RLModule, RLModuleSpec
 from torch import nn
 
 from rllib_moore.cli import main
-from rllib_moore.modules.config import NetworkConfig, check_num_experts
+from rllib_moore.modules.config import NetworkConfig, NetworkSpec
 from rllib_moore.modules.experts import representation_size
-from rllib_moore.modules.methods import METHOD_BUILDERS, NetworkSpec, check_model_config, register_method
+from rllib_moore.modules.method import Method
+from rllib_moore.modules.methods import METHODS, check_model_config, register_method
+from rllib_moore.modules.network import check_num_experts
 from rllib_moore.modules.ppo_module import MoorePPOTorchRLModule
 from rllib_moore.modules.sac_module import MooreSACTorchRLModule
 from rllib_moore.modules.transfer import shared_parameters
 from rllib_moore.rules import SettingError
 
 B, T, OBS_DIM, ACT_DIM, NUM_ACTIONS = 6, 3, 39, 4, 7
-BUILT_IN = tuple(METHOD_BUILDERS)  # before any test registers one
+BUILT_IN = tuple(METHODS)  # before any test registers one
 
 
 
@@ -75,13 +77,16 @@ class TaskBiasLinear(nn.Module):
         return self.linear(x.flatten(1)) + self.task_bias(task_id)  # [B, out]
 
 
+TASK_BIAS_LINEAR = Method(name="task_bias_linear", build=TaskBiasLinear, summary="one Linear plus a bias per task")
+
+
 @pytest.fixture
 def registered_dummy():
-    register_method("task_bias_linear", TaskBiasLinear)
+    register_method(TASK_BIAS_LINEAR)
     try:
         yield "task_bias_linear"
     finally:
-        METHOD_BUILDERS.pop("task_bias_linear")
+        METHODS.pop("task_bias_linear")
 
 
 def test_a_registered_method_is_accepted_and_built(registered_dummy, minigrid_space):
@@ -93,7 +98,37 @@ def test_a_registered_method_is_accepted_and_built(registered_dummy, minigrid_sp
     assert isinstance(sac.actor, TaskBiasLinear) and isinstance(sac.critic_twin, TaskBiasLinear)
     assert numel(sac.actor) == OBS_DIM * 2 * ACT_DIM + 2 * ACT_DIM + T * 2 * ACT_DIM
     with pytest.raises(SettingError, match="already registered"):
-        register_method(registered_dummy, TaskBiasLinear)
+        register_method(TASK_BIAS_LINEAR)
+
+
+def test_the_registry_is_the_only_list_of_methods():
+    """Each registered method's name is written in one file of modules/ (its network's), and nowhere
+    else in the package but config.py's default: the rest reads the registry's Method."""
+    import ast
+    from pathlib import Path
+
+    import rllib_moore
+
+    package = Path(rllib_moore.__file__).parent
+    places: dict[str, set[str]] = {name: set() for name in BUILT_IN}
+    for file in package.rglob("*.py"):
+        for node in ast.walk(ast.parse(file.read_text())):
+            if isinstance(node, ast.Constant) and node.value in places:
+                places[node.value].add(file.relative_to(package).as_posix())
+    default = NetworkConfig().method
+    for name, files in places.items():
+        files = files - ({"modules/config.py"} if name == default else set())
+        assert len(files) == 1 and next(iter(files)).startswith("modules/"), f"method '{name}' is named in {sorted(files)}"
+    assert list(METHODS) == list(BUILT_IN) and all(METHODS[name].name == name for name in METHODS)
+
+
+def test_the_cosine_regulariser_of_a_method_without_expert_outputs_is_refused():
+    from rllib_moore.algorithms.mtppo import MTPPOConfig
+
+    config = MTPPOConfig().environment("minigrid/MT3").rl_module(model_config={"method": "care"})
+    config.cosine_loss_coeff = 1.0
+    with pytest.raises(SettingError, match="config.cosine_loss_coeff: 1.0 needs the experts' outputs, which method 'care' does not have; use method moore, moe, single_expert"):
+        config.validate()
 
 
 def test_an_unregistered_method_is_refused():
@@ -123,7 +158,7 @@ def test_representation_size_follows_expert_hidden():
     cfg = check_model_config({"method": "moore", "num_experts": 4, "expert_hidden": [64, 3]})
     assert representation_size((OBS_DIM,), cfg) == 3 and representation_size((OBS_DIM,)) == 400
     with pytest.raises(SettingError, match="num_experts: 4 is larger than the representation size 3"):
-        check_num_experts(cfg, representation_size((OBS_DIM,), cfg))
+        check_num_experts(cfg.method, cfg.num_experts, representation_size((OBS_DIM,), cfg))
 
 
 def test_head_hidden_keeps_its_int_form_and_state_dict_keys():
@@ -178,7 +213,7 @@ def test_checkpoint_round_trip_gives_the_same_outputs(method, minigrid_space, tm
 
 @pytest.mark.parametrize("method", BUILT_IN)
 def test_transfer_freezes_each_methods_shared_part_and_trains_its_task_part(method, minigrid_space, tmp_path):
-    """A 3-task base module's shared part (modules/transfer.py's TRANSFERRED) in a 2-task module: copied and
+    """A 3-task base module's shared part (its Method's `shared`) in a 2-task module: copied and
     frozen; the task-specific rest is the new module's own and gets the gradient."""
     torch.manual_seed(0)
     base = ppo_module(minigrid_space, method=method, num_experts=2)
@@ -199,6 +234,14 @@ def test_transfer_of_a_method_without_a_known_shared_part_is_refused(registered_
     base = ppo_module(minigrid_space, method=registered_dummy)
     with pytest.raises(ValueError, match="method 'task_bias_linear' has no known shared part to transfer; use one of moore, moe"):
         ppo_module(minigrid_space, method=registered_dummy, transfer_from=base.save_to_path(str(tmp_path / "base")))
+
+
+def test_transfer_from_moore_experts_of_another_gram_schmidt_order_is_refused(minigrid_space, tmp_path):
+    """The frozen experts' features depend on which expert Gram-Schmidt starts from: first_expert must match."""
+    base = ppo_module(minigrid_space, method="moore", num_experts=2, first_expert=1).save_to_path(str(tmp_path / "base"))
+    with pytest.raises(ValueError, match="was trained with first_expert 1, this run uses 0; set first_expert: 1"):
+        ppo_module(minigrid_space, method="moore", num_experts=2, transfer_from=base)
+    ppo_module(minigrid_space, method="moore", num_experts=2, first_expert=1, transfer_from=base)
 
 
 def test_every_method_of_a_file_trains_one_iteration_as_rllib_train_file_builds_it(ray_local, tmp_path):

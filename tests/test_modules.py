@@ -10,8 +10,8 @@ from ray.rllib.core.columns import Columns
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
 from rllib_moore.envs import get_task_set
-from rllib_moore.modules import FastMooreNetwork, FastPaths, MooreNetwork, MoorePPOTorchRLModule, NetworkConfig, build_network
-from rllib_moore.modules.config import SINGLE_EXPERT_METHODS
+from rllib_moore.modules import FastMooreNetwork, FastPaths, MooreNetwork, MoorePPOTorchRLModule, NetworkConfig, build_network, network_config
+from rllib_moore.modules.moore import SINGLE_EXPERT
 from rllib_moore.modules.experts import ConvExperts, MLPExperts
 from rllib_moore.modules.heads import MultiHead, SingleHead
 
@@ -409,11 +409,11 @@ def test_network_sorts_rows_by_task_without_changing_values_or_gradients():
 
 def _plain_and_fast(make_experts, method: str, heads: str, fast: FastPaths, num_tasks: int = 3, out_dim: int = NUM_ACTIONS):
     """A MooreNetwork and a FastMooreNetwork with the same initial weights."""
-    cfg = NetworkConfig(method=method, num_experts=3, heads=heads, first_expert=1 if method == "moore" else 0)
+    cfg = network_config({"method": method, "num_experts": 3, "heads": heads, "first_expert": 1 if method == "moore" else 0})
     torch.manual_seed(0)
-    plain = MooreNetwork(make_experts(cfg.k), num_tasks, out_dim, cfg)
+    plain = MooreNetwork(make_experts(cfg.num_experts), num_tasks, out_dim, cfg)
     torch.manual_seed(0)
-    return plain, FastMooreNetwork(make_experts(cfg.k), num_tasks, out_dim, cfg, fast)
+    return plain, FastMooreNetwork(make_experts(cfg.num_experts), num_tasks, out_dim, cfg, fast)
 
 
 def _values_and_grads(net, x, task_id):
@@ -424,7 +424,7 @@ def _values_and_grads(net, x, task_id):
 
 
 @pytest.mark.parametrize("heads", HEADS)
-@pytest.mark.parametrize("method", ["moore", "moe", SINGLE_EXPERT_METHODS[0]])
+@pytest.mark.parametrize("method", ["moore", "moe", SINGLE_EXPERT.name])
 def test_fast_network_without_fast_paths_is_the_plain_network_bit_for_bit(minigrid_batch, method, heads):
     """The seam adds nothing of its own: with every path off, the plain forward's bits (values and
     gradients), on a batch where every path would apply; and the same parameters (state_dict keys)."""
@@ -438,7 +438,7 @@ def test_fast_network_without_fast_paths_is_the_plain_network_bit_for_bit(minigr
 
 
 @pytest.mark.parametrize("heads", HEADS)
-@pytest.mark.parametrize("method", ["moore", "moe", SINGLE_EXPERT_METHODS[0]])
+@pytest.mark.parametrize("method", ["moore", "moe", SINGLE_EXPERT.name])
 def test_fast_network_is_the_plain_network(minigrid_batch, method, heads):
     """Every CPU fast path at once (distinct rows and windows, the task sort, grouped heads, the
     compiled mix; PyTorch's convolution for few rows): the plain forward's values and gradients."""

@@ -186,9 +186,9 @@ def test_a_validated_config_round_trips_through_its_dict(config):
 
 def test_the_old_method_names_still_train_the_one_expert_network(caplog):
     config = MTPPOConfig().environment("minigrid/MT3").rl_module(model_config={"method": "mtppo"})
-    with caplog.at_level(logging.WARNING, logger="rllib_moore.modules.config"):
+    with caplog.at_level(logging.WARNING, logger="rllib_moore.modules.methods"):
         config.validate()
-        from rllib_moore.modules.config import NetworkConfig
+        from rllib_moore.modules.methods import network_config
 
-        assert NetworkConfig.from_model_config({"method": "mtsac"}).method == "single_expert"
+        assert network_config({"method": "mtsac"}).method == "single_expert"
     assert "'mtsac' is deprecated; use 'single_expert'" in caplog.text

@@ -20,9 +20,9 @@ from ray._common.deprecation import DEPRECATED_VALUE
 
 from rllib_moore.algorithms.paco_maskout import RESET_METHODS
 from rllib_moore.envs.multitask import check_env_config, env_config_rules, task_set_of
-from rllib_moore.modules.config import check_num_experts
 from rllib_moore.modules.experts import representation_size
-from rllib_moore.modules.methods import check_model_config
+from rllib_moore.modules.methods import METHODS, check_model_config
+from rllib_moore.modules.network import check_num_experts
 from rllib_moore.modules.precision import PRECISION_CHOICES
 from rllib_moore.rules import (
     BOOL, MAPPING, NON_NEGATIVE, NONE, POSITIVE, STRING, Rule, SettingError, check_value, choice, integer, number,
@@ -173,11 +173,15 @@ def check_config(config: AlgorithmConfig) -> None:
     for key, rule in rules.items():
         check_value(f"config.{key}", getattr(config, key), rule)
     network = check_model_config(dict(config._model_config or {}))
+    if getattr(config, "cosine_loss_coeff", 0) and not METHODS[network.method].expert_outputs:
+        with_experts = ", ".join(m.name for m in METHODS.values() if m.expert_outputs)
+        raise SettingError(f"config.cosine_loss_coeff: {config.cosine_loss_coeff} needs the experts' outputs, which method "
+                           f"'{network.method}' does not have; use method {with_experts}, or cosine_loss_coeff 0")
     if config.env is None:
         return
     check_env_config(config.env, config.env_config or {})
     obs_shape = task_set_of(config).observation_shape()
-    check_num_experts(network, representation_size(obs_shape, network))
+    check_num_experts(network.method, network.num_experts, representation_size(obs_shape, network))
 
 
 __all__ = ["MTPPO_RULES", "MTSAC_RULES", "SettingError", "check_config", "check_config_dict", "check_not_derived"]

@@ -56,7 +56,7 @@ from rllib_moore.algorithms.run_state import LearnerProcessRNG, ResumableRun
 from rllib_moore.algorithms.replay import TaskBalancedReplay
 from rllib_moore.envs.multitask import TASK_ID, task_set_of, with_trial_seed
 from rllib_moore.modules import sac_module as out
-from rllib_moore.modules.paco import PaCoNetwork
+from rllib_moore.modules.methods import method, network_config
 from rllib_moore.modules.sac_module import INITIAL_ALPHA, MooreSACTorchRLModule
 
 REPLAY_STATE_FILE = "task_balanced_replay.pt"
@@ -163,7 +163,7 @@ class MTSACTorchLearner(LearnerProcessRNG, MixedPrecisionLearner, NonFiniteUpdat
         super().build()
         module = self.module[DEFAULT_MODULE_ID].unwrapped()
         self.maskout = KeepAllRows()  # PaCo's maskout and w-reset, for method: paco
-        if isinstance(module.actor, PaCoNetwork):
+        if method(network_config(module.model_config).method).task_loss_maskout:
             cfg = self.config
             self.maskout = TaskLossMaskout(module.num_tasks, cfg.paco_task_loss_threshold, cfg.paco_reset_method, cfg.seed or 0)
 

@@ -32,11 +32,12 @@ from rllib_moore.analysis.results import (
 )
 from rllib_moore.analysis.statistics import CONFIDENCE, RLIABLE_VERSION, Bootstrap, Interval
 from rllib_moore.errors import UsageError
+from rllib_moore.modules.moore import MOORE
 
 NUM_DEFAULT_MARKS = 5
 OBSERVATION_STEPS_PER_TASK = 32
 LAST_EVALUATIONS = 10  # the tables' last column: the mean of each seed's last 10 evaluations
-REFERENCE_METHOD = "moore"  # the probability of improvement of this method's labels over every other
+REFERENCE_METHOD = MOORE.name  # the probability of improvement of this method's labels over every other
 
 
 @dataclass
@@ -521,7 +522,7 @@ def analyse_checkpoint(path: str) -> CheckpointAnalysis:
                          precision_ran(read_provenance(trial_dir)) if trial_dir else None)  # a Tune trial's checkpoint_N
     return CheckpointAnalysis(
         path=str(path), env=str(config.env), method=label, tasks=task_set.task_names,
-        num_experts=actor.cfg.k, num_observations=len(obs), mean_abs_cosine=mean_abs_cosine(actor, obs, task_ids),
+        num_experts=actor.experts.num_experts, num_observations=len(obs), mean_abs_cosine=mean_abs_cosine(actor, obs, task_ids),
         pca=pca[0] if pca else None, explained=pca[1] if pca else None,
     )
 

@@ -69,7 +69,8 @@ class Trial:
 
 def method_of(config: dict) -> str:
     """The trial's method by its current name (old runs' 'mtppo' / 'mtsac' too), silently."""
-    from rllib_moore.modules.config import NetworkConfig, current_name
+    from rllib_moore.modules.config import NetworkConfig
+    from rllib_moore.modules.methods import current_name
 
     return current_name((config.get("model_config") or {}).get("method", NetworkConfig.method))
 
@@ -128,7 +129,8 @@ def trial_dir_of_checkpoint(path: Path) -> Path | None:
 def settings(config: dict) -> dict[str, str]:
     """{'a/b': JSON of its value} of a trial's config, model_config keys it leaves out at their
     defaults, and IGNORED for num_experts of a one-expert method (its network has one expert)."""
-    from rllib_moore.modules.config import ONE_EXPERT_METHODS, NetworkConfig
+    from rllib_moore.modules.config import NetworkConfig
+    from rllib_moore.modules.methods import METHODS
 
     defaults = {f.name: getattr(NetworkConfig, f.name) for f in fields(NetworkConfig)}
     full = {**config, "model_config": {**defaults, **(config.get("model_config") or {})}}
@@ -139,7 +141,7 @@ def settings(config: dict) -> dict[str, str]:
         return {prefix.rstrip("/"): json.dumps(value, sort_keys=True)}
 
     values = flat(full, "")
-    if method_of(config) in ONE_EXPERT_METHODS:
+    if method_of(config) in METHODS and METHODS[method_of(config)].one_expert:
         values["model_config/num_experts"] = IGNORED
     return values
 

@@ -21,8 +21,9 @@ from torch import nn
 
 from rllib_moore.modules.config import NetworkConfig, NetworkSpec
 from rllib_moore.modules.experts import build_experts
-from rllib_moore.modules.heads import MultiHead, SingleHead, xavier_init_heads_
-from rllib_moore.modules.task_context import TaskContext, check_no_task_id_input
+from rllib_moore.modules.heads import build_head
+from rllib_moore.modules.method import Method
+from rllib_moore.modules.task_context import TASK_CONTEXT_RULES, TaskContext, check_no_task_id_input
 
 
 class CareNetwork(nn.Module):
@@ -33,10 +34,7 @@ class CareNetwork(nn.Module):
         self.experts = experts
         self.context = TaskContext(num_tasks, cfg)
         self.attention = nn.Linear(self.context.dim, experts.num_experts)  # z_c -> k scores
-        head_cls = MultiHead if cfg.heads == "multi" else SingleHead
-        self.head = head_cls(num_tasks, experts.out_dim + self.context.dim, out_dim, cfg.head_hidden)
-        if cfg.head_init == "xavier":
-            xavier_init_heads_(self.head)
+        self.head = build_head(num_tasks, experts.out_dim + self.context.dim, out_dim, cfg)
 
     def forward(self, x: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
         """x [B, ...], task_id [B] -> [B, out_dim]."""
@@ -53,4 +51,10 @@ class CareNetwork(nn.Module):
 def build_care(spec: NetworkSpec, cfg: NetworkConfig) -> CareNetwork:
     """CARE over num_experts of the paper's experts of the input (modules/experts.py)."""
     check_no_task_id_input(cfg)
-    return CareNetwork(build_experts(spec.input_shape, cfg.k, cfg.expert_hidden), spec.num_tasks, spec.out_dim, cfg)
+    return CareNetwork(build_experts(spec.input_shape, cfg.num_experts, cfg.expert_hidden), spec.num_tasks, spec.out_dim, cfg)
+
+
+CARE = Method(
+    name="care", build=build_care, shared=("experts",), rules=TASK_CONTEXT_RULES,
+    summary="k encoders mixed by attention from the task's context z_c; the head reads [mix, z_c] (Sodhani et al. 2021)",
+)

@@ -19,8 +19,9 @@ from torch import nn
 
 from rllib_moore.modules.config import NetworkConfig, NetworkSpec
 from rllib_moore.modules.experts import ConvExperts, representation_size
-from rllib_moore.modules.heads import MultiHead, SingleHead, xavier_init_heads_
-from rllib_moore.modules.task_context import TaskContext, check_no_task_id_input
+from rllib_moore.modules.heads import build_head
+from rllib_moore.modules.method import Method
+from rllib_moore.modules.task_context import TASK_CONTEXT_RULES, TaskContext, check_no_task_id_input
 
 
 def build_trunk(input_shape: tuple[int, ...], hidden: tuple[int, ...]) -> nn.Sequential:
@@ -65,10 +66,7 @@ class FilmNetwork(nn.Module):
         self.context = TaskContext(num_tasks, cfg)
         widths = [l.out_features if isinstance(l, nn.Linear) else l.out_channels for l in trunk if is_modulated(l)]
         self.generators = nn.ModuleList(FilmGenerator(self.context.dim, c) for c in widths)
-        head_cls = MultiHead if cfg.heads == "multi" else SingleHead
-        self.head = head_cls(num_tasks, out_features, out_dim, cfg.head_hidden)
-        if cfg.head_init == "xavier":
-            xavier_init_heads_(self.head)
+        self.head = build_head(num_tasks, out_features, out_dim, cfg)
 
     def forward(self, x: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
         """x [B, ...], task_id [B] -> [B, out_dim]."""
@@ -92,3 +90,9 @@ def build_film(spec: NetworkSpec, cfg: NetworkConfig) -> FilmNetwork:
     check_no_task_id_input(cfg)
     trunk = build_trunk(spec.input_shape, cfg.expert_hidden)
     return FilmNetwork(trunk, representation_size(spec.input_shape, cfg), spec.num_tasks, spec.out_dim, cfg)
+
+
+FILM = Method(
+    name="film", build=build_film, shared=("trunk",), one_expert=True, rules=TASK_CONTEXT_RULES,
+    summary="one expert's layers, each output scaled and shifted per feature by the task's context (Perez et al. 2018)",
+)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from rllib_moore.modules.config import NetworkConfig
 from rllib_moore.modules.precision import float32_under_autocast
 
 
@@ -122,3 +123,12 @@ class SingleHead(nn.Module):
         """v [B, d], task_id [B] -> [B, out]."""
         one_hot = nn.functional.one_hot(task_id, self.num_tasks).to(v.dtype)
         return self.head(torch.cat([v, one_hot], dim=-1))
+
+
+def build_head(num_tasks: int, in_dim: int, out_dim: int, cfg: NetworkConfig) -> MultiHead | SingleHead:
+    """The output functions of cfg.heads on a [B, in_dim] representation, with cfg.head_init's weights: every method's head."""
+    head_cls = MultiHead if cfg.heads == "multi" else SingleHead
+    head = head_cls(num_tasks, in_dim, out_dim, cfg.head_hidden)
+    if cfg.head_init == "xavier":
+        xavier_init_heads_(head)
+    return head

@@ -1,79 +1,112 @@
-"""The methods of `model_config.method`: each name's builder of one network (an actor or a critic).
+"""The registry of `model_config.method`: every Method (modules/method.py) by name, the one list of methods.
 
-A builder takes the network's NetworkSpec (its input, the number of tasks, its output size) and the
-model_config's NetworkConfig, and returns an nn.Module with `forward(x [B, *input_shape], task_id [B])
--> [B, out_dim]`. The PPO and SAC RLModules build every network through `build_method`, so a new
-method is one module file with its builder plus its line in METHOD_BUILDERS; `model_config.method`
-accepts every name here. A network may also offer `numpy_forward(rows)` (modules/fast_paths.py) for
-the env runners; the analysis reads MooreNetwork's `experts`, and `transfer_from` each method's shared
-part (modules/transfer.py's TRANSFERRED: a new method adds its line there to be transferable).
+A method is one file that exports its Method (its builder, what transfer freezes, its own settings
+and their rules, ...) plus its line in METHODS below; a plugin or a test adds one at run time with
+register_method. Every other place (the PPO and SAC RLModules, transfer, the spec's checks, `rllib
+list`, the reports) asks the registry: `method(name)` for the descriptor, `network_config` for a
+user's model_config checked and turned into the NetworkConfig the builders read, `build_method`
+for a network. docs/methods.md adds a method as a worked example.
 """
 
 from __future__ import annotations
 
-from typing import Callable
+import logging
+from dataclasses import fields, replace
 
 from torch import nn
 
-from rllib_moore.modules.care import build_care
-from rllib_moore.modules.config import MODEL_CONFIG_RULES, NetworkConfig, NetworkSpec, method_rule
-from rllib_moore.modules.experts import build_experts
-from rllib_moore.modules.fast_paths import build_network
-from rllib_moore.modules.film import build_film
-from rllib_moore.modules.paco import build_paco
-from rllib_moore.modules.soft_modules import build_soft_modules
-from rllib_moore.rules import Rule, SettingError, check_settings
+from rllib_moore.modules.care import CARE
+from rllib_moore.modules.config import MODEL_CONFIG_RULES, NetworkConfig, NetworkSpec
+from rllib_moore.modules.film import FILM
+from rllib_moore.modules.method import Method
+from rllib_moore.modules.moore import MOE, MOORE, SINGLE_EXPERT
+from rllib_moore.modules.paco import PACO
+from rllib_moore.modules.soft_modules import SOFT_MODULES
+from rllib_moore.rules import Rule, SettingError, check_settings, choice, unknown_name_message
+
+logger = logging.getLogger(__name__)
+
+METHODS: dict[str, Method] = {m.name: m for m in (MOORE, MOE, SINGLE_EXPERT, CARE, FILM, SOFT_MODULES, PACO)}
+LIST_KEYS = ("expert_hidden", "head_hidden", "routing_hidden", "embedding_hidden")  # YAML lists -> tuples
 
 
-MethodBuilder = Callable[[NetworkSpec, NetworkConfig], nn.Module]
+def register_method(method: Method) -> None:
+    """Adds a method (a plugin's or a test's); `model_config.method: method.name` then builds it."""
+    if method.name in METHODS or method.name in aliases():
+        raise SettingError(f"method '{method.name}' is already registered; pick another name")
+    unknown = set(method.rules) - {f.name for f in fields(NetworkConfig)}
+    if unknown:
+        raise SettingError(f"method '{method.name}': settings {sorted(unknown)} are not NetworkConfig fields; "
+                           f"add them to modules/config.py's NetworkConfig")
+    METHODS[method.name] = method
 
 
-def build_moore(spec: NetworkSpec, cfg: NetworkConfig) -> nn.Module:
-    """MOORE, MOE and the single expert (modules/network.py) with the CPU fast paths: the paper's
-    experts of the input (the one-hot task id appended to a vector input for task_id_in_input)."""
-    shape = spec.input_shape
-    if cfg.task_id_in_input and len(shape) == 1:
-        shape = (shape[0] + spec.num_tasks,)
-    return build_network(build_experts(shape, cfg.k, cfg.expert_hidden), spec.num_tasks, spec.out_dim, cfg)
-
-
-METHOD_BUILDERS: dict[str, MethodBuilder] = {
-    "moore": build_moore,
-    "moe": build_moore,
-    "single_expert": build_moore,
-    "care": build_care,
-    "film": build_film,
-    "soft_modules": build_soft_modules,
-    "paco": build_paco,
-}
-
-
-def register_method(name: str, builder: MethodBuilder) -> None:
-    """Adds a method under `name` (a plugin's or a test's); `model_config.method: name` then builds it."""
-    if name in METHOD_BUILDERS:
-        raise SettingError(f"method '{name}' is already registered; pick another name")
-    METHOD_BUILDERS[name] = builder
-
-
-def build_method(spec: NetworkSpec, cfg: NetworkConfig) -> nn.Module:
-    """The network of cfg.method for spec: forward(x, task_id) -> [B, spec.out_dim]."""
-    return METHOD_BUILDERS[cfg.method](spec, cfg)
+def method(name: str) -> Method:
+    """The registered Method of a model_config.method value (an earlier name included)."""
+    name = current_name(name)
+    if name not in METHODS:
+        raise SettingError(f"model_config.method: {unknown_name_message('method', name, list(METHODS))}")
+    return METHODS[name]
 
 
 def registered_methods() -> tuple[str, ...]:
-    """Every method `model_config.method` accepts: the names of METHOD_BUILDERS (at check time: a
-    plugin's register_method counts)."""
-    return tuple(METHOD_BUILDERS)
+    """Every method `model_config.method` accepts (at check time: a plugin's register_method counts)."""
+    return tuple(METHODS)
+
+
+def aliases() -> dict[str, str]:
+    """{earlier name: current name} of every registered method."""
+    return {alias: m.name for m in METHODS.values() for alias in m.aliases}
+
+
+def current_name(name: str) -> str:
+    """The method's current name ('mtppo' and 'mtsac' -> 'single_expert'), silently: for reading old
+    runs' configs (network_config warns where a user's config is checked)."""
+    return aliases().get(name, name)
+
+
+def method_rule() -> Rule:
+    """model_config.method: a registered method; the deprecated aliases are read, not offered."""
+    names = registered_methods()
+    return Rule(choice(*names).expect, choice(*names, *aliases()).test, names)
 
 
 def model_config_rules() -> dict[str, Rule]:
-    """MODEL_CONFIG_RULES with the method rule of every registered method (built-in or registered later)."""
-    return {**MODEL_CONFIG_RULES, "method": method_rule(registered_methods())}
+    """The rule of every model_config key: the method, the settings every method reads, each method's own."""
+    own = {key: rule for m in METHODS.values() for key, rule in m.rules.items()}
+    return {"method": method_rule(), **MODEL_CONFIG_RULES, **own}
 
 
 def check_model_config(model_config: dict, place: str = "model_config") -> NetworkConfig:
     """The user's model_config checked: unknown keys (with a "did you mean"), types, ranges."""
+    rules = model_config_rules()
     if not isinstance(model_config, dict):
-        raise SettingError(f"{place}: {model_config!r} is invalid; use a mapping of network settings ({', '.join(MODEL_CONFIG_RULES)})")
-    check_settings(model_config, model_config_rules(), place)
-    return NetworkConfig.from_model_config(model_config, registered_methods())
+        raise SettingError(f"{place}: {model_config!r} is invalid; use a mapping of network settings ({', '.join(rules)})")
+    check_settings(model_config, rules, place)
+    return network_config(model_config)
+
+
+def network_config(model_config: dict | None) -> NetworkConfig:
+    """The network settings of an RLModule's model_config, checked; keys the algorithm itself adds
+    (RLlib's `twin_q`, `vf_share_layers`, MTSAC's `initial_alpha`) are left to it. A one-expert
+    method's num_experts is 1, whatever the config says."""
+    known = {f.name for f in fields(NetworkConfig)}
+    given = {k: v for k, v in dict(model_config or {}).items() if k in known}
+    check_settings(given, model_config_rules(), "model_config")
+    given.update({k: tuple(given[k]) for k in LIST_KEYS if isinstance(given.get(k), list)})
+    cfg = NetworkConfig(**given)
+    if cfg.method in aliases():
+        logger.warning("model_config.method '%s' is deprecated; use '%s' (the same network)", cfg.method, current_name(cfg.method))
+    m = method(cfg.method)
+    cfg = replace(cfg, method=m.name, num_experts=1 if m.one_expert else cfg.num_experts)
+    if not 0 <= cfg.first_expert < cfg.num_experts:
+        raise SettingError(f"model_config.first_expert: {cfg.first_expert!r} is invalid; use an expert index 0..{cfg.num_experts - 1}")
+    return cfg
+
+
+def build_method(spec: NetworkSpec, cfg: NetworkConfig) -> nn.Module:
+    """The network of cfg.method for spec: forward(x, task_id) -> [B, spec.out_dim]."""
+    return METHODS[cfg.method].build(spec, cfg)
+
+
+assert set(model_config_rules()) == {f.name for f in fields(NetworkConfig)}, "every network setting has its rule"

@@ -12,10 +12,14 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from rllib_moore.modules.config import SINGLE_EXPERT_METHODS, NetworkConfig, check_num_experts
+from rllib_moore.modules.config import NetworkConfig
 from rllib_moore.modules.gram_schmidt import gram_schmidt
-from rllib_moore.modules.heads import MultiHead, SingleHead, xavier_init_heads_
+from rllib_moore.modules.heads import build_head
 from rllib_moore.modules.mixing import mix_experts
+from rllib_moore.rules import SettingError
+
+# The three networks of this file, by model_config.method (their Methods: modules/moore.py).
+ORTHOGONAL, MIXED, ONE_EXPERT = "moore", "moe", "single_expert"
 
 
 class MooreNetwork(nn.Module):
@@ -23,23 +27,20 @@ class MooreNetwork(nn.Module):
 
     def __init__(self, experts: nn.Module, num_tasks: int, out_dim: int, cfg: NetworkConfig):
         super().__init__()
-        check_num_experts(cfg, experts.out_dim)
+        check_num_experts(cfg.method, experts.num_experts, experts.out_dim)
         self.cfg = cfg
         self.num_tasks = num_tasks
         self.experts = experts
-        self.orthogonalise = cfg.method == "moore"
+        self.orthogonalise = cfg.method == ORTHOGONAL
         self.task_encoder = None
-        if cfg.method not in SINGLE_EXPERT_METHODS:  # one-hot task id -> w_c
-            self.task_encoder = nn.Linear(num_tasks, cfg.k, bias=False)
+        if cfg.method != ONE_EXPERT:  # one-hot task id -> w_c
+            self.task_encoder = nn.Linear(num_tasks, experts.num_experts, bias=False)
             if cfg.task_encoder_init == "xavier":
                 nn.init.xavier_uniform_(self.task_encoder.weight)
         # Gram-Schmidt's order: u_f first (first_expert), then the others; None: 0, 1, ..., k-1.
-        f, k = cfg.first_expert, cfg.k
+        f, k = cfg.first_expert, experts.num_experts
         self.gs_order = [f, *range(f), *range(f + 1, k)] if self.orthogonalise and f else None
-        head_cls = MultiHead if cfg.heads == "multi" else SingleHead
-        self.head = head_cls(num_tasks, experts.out_dim, out_dim, cfg.head_hidden)
-        if cfg.head_init == "xavier":
-            xavier_init_heads_(self.head)
+        self.head = build_head(num_tasks, experts.out_dim, out_dim, cfg)
 
     def forward(self, x: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
         """x [B, ...], task_id [B] -> [B, out_dim]."""
@@ -86,3 +87,13 @@ class MooreNetwork(nn.Module):
     def representation(self, x: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
         """v_c = tanh(GS(h(s))^T w_c): [B, d], the heads' input."""
         return self.mix(self.expert_outputs(x, task_id), task_id)
+
+
+def check_num_experts(method: str, num_experts: int, representation_size: int) -> None:
+    """MOORE needs k <= d: Gram-Schmidt makes at most d orthonormal vectors in R^d."""
+    if method == ORTHOGONAL and num_experts > representation_size:
+        raise SettingError(
+            f"model_config.num_experts: {num_experts} is larger than the representation size {representation_size}: "
+            f"Gram-Schmidt cannot make more orthonormal vectors than dimensions; "
+            f"use num_experts <= {representation_size}"
+        )

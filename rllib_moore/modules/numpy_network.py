@@ -35,7 +35,7 @@ class NumpyNetwork:
 
     def __init__(self, net: torch.nn.Module, fast: FastPaths):
         """A snapshot of net's weights; `fast` (a FastPaths) gives the batch sizes of its kernel choices."""
-        k = net.cfg.k
+        k = net.experts.num_experts
         self.source_parameters = list(net.parameters())
         self.versions = [p._version for p in self.source_parameters]  # in-place writes (weight syncs) bump these
         self.few_rows = fast.numpy_few_rows

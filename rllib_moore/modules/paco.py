@@ -24,6 +24,8 @@ from torch.func import functional_call
 
 from rllib_moore.modules.config import NetworkConfig, NetworkSpec
 from rllib_moore.modules.heads import _mlp
+from rllib_moore.modules.method import Method
+from rllib_moore.rules import integer
 from rllib_moore.modules.soft_modules import CNNEmbedding
 
 RESET_INTERPOLATE, RESET_COPY = "interpolate", "copy"  # PaCo's two w-reset rules (reset_task_weights_)
@@ -112,3 +114,11 @@ class PaCoNetwork(nn.Module):
 def build_paco(spec: NetworkSpec, cfg: NetworkConfig) -> nn.Module:
     """PaCo for spec."""
     return PaCoNetwork(spec.input_shape, spec.num_tasks, spec.out_dim, cfg)
+
+
+PACO = Method(
+    name="paco", build=build_paco, shared=("parameter_sets",), task_loss_maskout=True,
+    size=lambda cfg: f"K={cfg.num_parameter_sets}",  # the K parameter sets
+    rules={"num_parameter_sets": integer(1)},
+    summary="each task's network the composition Phi w_c of K shared parameter sets (Sun et al. 2022)",
+)

@@ -14,8 +14,8 @@ from ray.rllib.utils.annotations import override
 
 from rllib_moore.envs.multitask import OBS, TASK_ID
 from rllib_moore.modules.experts import build_experts as experts_of_shape
-from rllib_moore.modules.config import NetworkConfig
-from rllib_moore.modules.methods import NetworkSpec, build_method, registered_methods
+from rllib_moore.modules.config import NetworkSpec
+from rllib_moore.modules.methods import build_method, network_config
 from rllib_moore.modules.numpy_network import NumpyNetwork
 from rllib_moore.modules.transfer import load_frozen_experts
 
@@ -40,7 +40,7 @@ class MoorePPOTorchRLModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
 
     def setup(self):
         obs_space, num_tasks = check_multitask_space(self.observation_space)
-        cfg = NetworkConfig.from_model_config(self.model_config, registered_methods())
+        cfg = network_config(self.model_config)
         self.num_tasks = num_tasks
         shape = tuple(obs_space.shape)
         self.actor = build_method(NetworkSpec(shape, num_tasks, int(self.action_space.n)), cfg)

@@ -20,8 +20,8 @@ from ray.rllib.utils.annotations import override
 from torch.func import functional_call
 
 from rllib_moore.envs.multitask import OBS, TASK_ID
-from rllib_moore.modules.config import NetworkConfig
-from rllib_moore.modules.methods import NetworkSpec, build_method, registered_methods
+from rllib_moore.modules.config import NetworkConfig, NetworkSpec
+from rllib_moore.modules.methods import build_method, network_config
 from rllib_moore.modules.ppo_module import check_multitask_space
 
 LOG_STD_MIN, LOG_STD_MAX = -10.0, 2.0
@@ -56,7 +56,7 @@ class MooreSACTorchRLModule(TorchRLModule, QNetAPI, TargetNetworkAPI, InferenceO
 
     def setup(self):
         obs_space, num_tasks = check_multitask_space(self.observation_space)
-        cfg = NetworkConfig.from_model_config({**SAC_NETWORK_DEFAULTS, **(self.model_config or {})}, registered_methods())
+        cfg = network_config({**SAC_NETWORK_DEFAULTS, **(self.model_config or {})})
         obs_dim, act_dim = obs_space.shape[0], self.action_space.shape[0]
         self.num_tasks = num_tasks
         self.actor = self._network(cfg, obs_dim, 2 * act_dim)

@@ -21,7 +21,9 @@ from torch import nn
 
 from rllib_moore.modules.config import NetworkConfig, NetworkSpec
 from rllib_moore.modules.experts import ConvExperts
-from rllib_moore.modules.heads import MultiHead, SingleHead, xavier_init_heads_
+from rllib_moore.modules.heads import build_head
+from rllib_moore.modules.method import Method
+from rllib_moore.rules import Rule, integer, list_of
 
 
 def _relu_mlp(dims: tuple[int, ...]) -> nn.Sequential:
@@ -107,10 +109,7 @@ class SoftModulesNetwork(nn.Module):
         m, width = cfg.num_modules, cfg.module_hidden
         self.routing = RoutingNetwork(embed_dim, num_tasks, cfg.num_layers, m, tuple(cfg.routing_hidden))
         self.layers = nn.ModuleList(ModuleLayer(m, embed_dim if l == 0 else width, width) for l in range(cfg.num_layers))
-        head_cls = MultiHead if cfg.heads == "multi" else SingleHead
-        self.head = head_cls(num_tasks, width, out_dim, cfg.head_hidden)
-        if cfg.head_init == "xavier":
-            xavier_init_heads_(self.head)
+        self.head = build_head(num_tasks, width, out_dim, cfg)
 
     def forward(self, x: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
         """x [B, ...], task_id [B] -> [B, out_dim]."""
@@ -126,3 +125,17 @@ class SoftModulesNetwork(nn.Module):
 def build_soft_modules(spec: NetworkSpec, cfg: NetworkConfig) -> nn.Module:
     """Soft-Modules for spec: the MLP f(s) of a vector input, the CNN's of an image."""
     return SoftModulesNetwork(spec.input_shape, spec.num_tasks, spec.out_dim, cfg)
+
+
+SOFT_MODULES = Method(
+    name="soft_modules", build=build_soft_modules, shared=("state_embedding", "layers"),
+    size=lambda cfg: f"{cfg.num_layers}x{cfg.num_modules}",  # layers x modules per layer
+    rules={
+        "num_layers": integer(2),
+        "num_modules": integer(1),
+        "module_hidden": integer(1),
+        "routing_hidden": Rule("a non-empty list of integers >= 1", list_of(integer(1)).test),
+        "embedding_hidden": Rule("a non-empty list of integers >= 1", list_of(integer(1)).test),
+    },
+    summary="layers of modules, routed per sample by soft probabilities from the state and the task (Yang et al. 2020)",
+)

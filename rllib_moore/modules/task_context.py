@@ -10,7 +10,10 @@ import torch
 from torch import nn
 
 from rllib_moore.modules.config import NetworkConfig
-from rllib_moore.rules import SettingError
+from rllib_moore.rules import NONE, STRING, Rule, SettingError, integer
+
+# The settings of the task context, CARE's and FiLM's own (NetworkConfig's task_embedding_dim, task_embeddings_file).
+TASK_CONTEXT_RULES: dict[str, Rule] = {"task_embedding_dim": integer(1), "task_embeddings_file": STRING | NONE}
 
 
 def load_task_embeddings(path: str, num_tasks: int) -> torch.Tensor:

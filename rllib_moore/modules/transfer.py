@@ -2,14 +2,14 @@
 
 What each method shares across tasks (copied from the saved module into the actor and the critic,
 requires_grad=False, so the optimisers leave it out) and what is task-specific (the new module's
-own, freshly initialised for its tasks) is TRANSFERRED below:
+own, freshly initialised for its tasks) is each Method's `shared` (modules/method.py):
 - moore, moe, single_expert: the experts; new task encoder and heads (the paper's Transfer-MOORE / -MOE);
 - care: the k encoders; new task context, attention and heads;
 - film: the trunk (the modulated layers); new task context, FiLM generators and heads;
 - soft_modules: the base network (the state embedding f(s) and the module layers); new routing
   network (its task embedding h(c) included) and heads;
 - paco: the parameter sets Phi; new composition weights w_c (PaCo's own way to add tasks).
-A method not in the table (one added with register_method) is refused with a one-line error.
+A method without a shared part (`shared=()`, e.g. one added with register_method) is refused with a one-line error.
 Finding the base run's checkpoint is rllib_moore/transfer.py's job.
 """
 
@@ -22,38 +22,27 @@ import torch
 from ray.rllib.core.rl_module.rl_module import RLModule
 
 from rllib_moore.envs.multitask import OBS
-from rllib_moore.modules.config import NetworkConfig
-from rllib_moore.modules.methods import registered_methods
+from rllib_moore.modules.methods import METHODS, network_config
 
 MODULE_PATH = ("learner_group", "learner", "rl_module", "default_policy")  # the RLModule in an algorithm checkpoint
 CTOR_FILE = "class_and_ctor_args.pkl"  # what RLlib writes beside every saved component
 TRANSFER_NETWORKS = ("actor", "critic")
-# Per method: the parameter-name prefixes of the shared (transferred, frozen) part of each network.
-TRANSFERRED: dict[str, tuple[str, ...]] = {
-    "moore": ("experts",),
-    "moe": ("experts",),
-    "single_expert": ("experts",),
-    "care": ("experts",),
-    "film": ("trunk",),
-    "soft_modules": ("state_embedding", "layers"),
-    "paco": ("parameter_sets",),
-}
 
 
 def shared_parameters(network: torch.nn.Module, method: str) -> dict[str, torch.nn.Parameter]:
     """The network's parameters of the method's shared part, by name."""
-    prefixes = TRANSFERRED[method]
+    prefixes = METHODS[method].shared
     return {name: p for name, p in network.named_parameters()
             if any(name == q or name.startswith(q + ".") for q in prefixes)}
 
 
 def method_of(module: torch.nn.Module) -> str:
     """The model_config.method a module was built with."""
-    return NetworkConfig.from_model_config(module.model_config or {}, registered_methods()).method
+    return network_config(module.model_config).method
 
 
 def load_frozen_experts(module: torch.nn.Module, checkpoint: str) -> None:
-    """Copies a saved module's shared part (TRANSFERRED) of the actor and the critic into `module` and freezes it."""
+    """Copies a saved module's shared part (its Method's `shared`) of the actor and the critic into `module` and freezes it."""
     method = method_of(module)
     check_method_transfers(method)
     source = load_saved_module(checkpoint)
@@ -68,9 +57,10 @@ def load_frozen_experts(module: torch.nn.Module, checkpoint: str) -> None:
 
 def check_method_transfers(method: str) -> None:
     """ValueError (one line) for a method whose shared part is not known."""
-    if method not in TRANSFERRED:
+    if not METHODS[method].shared:
+        transferable = [m.name for m in METHODS.values() if m.shared]
         raise ValueError(f"transfer_from: method '{method}' has no known shared part to transfer; "
-                         f"use one of {', '.join(TRANSFERRED)} or drop transfer_from")
+                         f"use one of {', '.join(transferable)} or drop transfer_from")
 
 
 def saved_module_dir(checkpoint: str | Path) -> Path:
@@ -116,7 +106,12 @@ def check_transferable(source: torch.nn.Module, target: torch.nn.Module, checkpo
         raise ValueError(
             f"transfer_from: {checkpoint} was trained on observations of shape {src_obs}, this run's are "
             f"{dst_obs}; transfer between task sets with the same observation space")
-    part = " and ".join(TRANSFERRED[dst_method])
+    src_cfg, dst_cfg = network_config(source.model_config), network_config(target.model_config)
+    if getattr(source.actor, "gs_order", None) != getattr(target.actor, "gs_order", None):  # MOORE's Gram-Schmidt order
+        raise ValueError(
+            f"transfer_from: {checkpoint} was trained with first_expert {src_cfg.first_expert}, this run uses "
+            f"{dst_cfg.first_expert}; set first_expert: {src_cfg.first_expert} (Gram-Schmidt's order is part of the experts' features)")
+    part = " and ".join(METHODS[dst_method].shared)
     for name in TRANSFER_NETWORKS:
         src = shared_parameters(getattr(source, name), src_method)
         for key, value in shared_parameters(getattr(target, name), dst_method).items():
@@ -125,4 +120,4 @@ def check_transferable(source: torch.nn.Module, target: torch.nn.Module, checkpo
                 raise ValueError(
                     f"transfer_from: {checkpoint}'s {name} {part} do not fit ({key}: {got} vs "
                     f"{tuple(value.shape)}); use the base run's network settings (method {src_method}, "
-                    f"num_experts {NetworkConfig.from_model_config(source.model_config or {}, registered_methods()).k}, the same widths)")
+                    f"num_experts {src_cfg.num_experts}, the same widths)")
