@@ -29,8 +29,9 @@ def test_sweeps_have_the_papers_seeds_and_methods():
         (m, h) for m in ("moore", "moe", "single_expert") for h in ("multi", "single")}
     mt10 = variants("tuned_examples/sweeps/mt10_methods.yaml", "mt10-methods")
     assert {v["seed"] for v in mt10} == set(range(10)) and {v["model_config"]["num_experts"] for v in mt10} == {4}
-    ks = {v["model_config"]["num_experts"] for v in variants("tuned_examples/sweeps/minigrid_mt7_num_experts.yaml", "mt7-num-experts")}
-    assert ks == set(range(1, 11))
+    num_experts = variants("tuned_examples/sweeps/minigrid_mt7_num_experts.yaml", "mt7-num-experts")
+    assert {v["model_config"]["num_experts"] for v in num_experts} == set(range(1, 11))
+    assert {v["model_config"]["heads"] for v in num_experts} == {"single"}  # the paper's figure: single-head
     single = variants("tuned_examples/sweeps/minigrid_single_task.yaml", "single-task")
     assert all(len(v["env_config"]["tasks"]) == 1 for v in single) and len(single) == 7 * 30
 

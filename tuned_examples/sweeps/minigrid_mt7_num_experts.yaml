@@ -1,6 +1,7 @@
-# Ablation: the number of experts on MiniGrid MT7, k = 1 .. 10, MOORE and MOE, multi-head, 30
-# seeds.
-# Cut it down with --num-seeds 3 and --max-concurrent-trials N; `rllib report
+# Ablation: the number of experts on MiniGrid MT7, k = 1 .. 10, MOORE and MOE, single-head (one
+# output head for the 7 tasks, as the paper's figure of this ablation), 30 seeds.
+# Cut it down with --num-seeds 3 and --max-concurrent-trials N (and a k grid through --config, e.g.
+# '{"model_config": {"num_experts": {"grid_search": [2, 4, 6, 8, 10]}}}'); `rllib report
 # ray_results/<experiment>` makes the figures and the table.
 mt7-num-experts:
   run: MTPPO
@@ -18,7 +19,7 @@ mt7-num-experts:
         grid_search: [moore, moe]
       num_experts:
         grid_search: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]
-      heads: multi
+      heads: single
     evaluation_num_env_runners: 1
     evaluation_parallel_to_training: true
     restart_failed_env_runners: true
