@@ -8,9 +8,9 @@ import pickle
 from dataclasses import dataclass
 from pathlib import Path
 
-from rllib_moore.analysis.results import FINAL_EVALUATION_FILE
 from rllib_moore.errors import UsageError
 from rllib_moore.modules.transfer import MODULE_PATH
+from rllib_moore.trial_files import FINAL_EVALUATION_FILE
 
 logger = logging.getLogger(__name__)
 

@@ -19,6 +19,7 @@ LAYERS = {
     "rllib_moore.errors": 0,
     "rllib_moore.rules": 0,
     "rllib_moore.provenance": 0,
+    "rllib_moore.trial_files": 0,
     "rllib_moore.envs": 1,
     "rllib_moore.modules": 2,
     "rllib_moore.algorithms": 3,
@@ -88,6 +89,25 @@ def test_no_module_imports_a_higher_layer():
     assert len(package_files()) > 30  # the whole package was found
     upward = [line for path in package_files() for line in upward_imports(path)]
     assert not upward, "imports that point up a layer (move the code down, or the import up):\n" + "\n".join(upward)
+
+
+def test_no_two_modules_import_each_other():
+    """No import cycle between the package's modules, directly or through others, imports inside
+    functions included (a package's __init__ counts as the package)."""
+    graph = {module_name(p): {n for _, n in imported_names(p.read_text(), module_name(p), p.name == "__init__.py")}
+             for p in package_files()}
+
+    def reachable(start: str) -> set[str]:
+        seen, stack = set(), [start]
+        while stack:
+            for name in graph.get(stack.pop(), ()):
+                if name not in seen:
+                    seen.add(name)
+                    stack.append(name)
+        return seen
+
+    cycles = sorted(f"{a} -> {b} -> ... -> {a}" for a in graph for b in graph[a] if b != a and a in reachable(b))
+    assert not cycles, "modules that import each other (move the shared name down a layer):\n" + "\n".join(cycles)
 
 
 @pytest.mark.parametrize("source, module, upward", [

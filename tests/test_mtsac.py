@@ -263,7 +263,8 @@ def test_mt10_tuned_example_runs_two_iterations(mt10_run):
 def test_the_tuned_example_ends_with_an_evaluation_of_its_final_weights(mt10_run):
     """Parallel evaluation: iteration i evaluates the weights it started with; when the trial
     ends, the final ones are evaluated from the checkpoint at end."""
-    from rllib_moore.analysis.results import FINAL_EVALUATION_FILE, load_trials
+    from rllib_moore.analysis.results import load_trials
+    from rllib_moore.trial_files import FINAL_EVALUATION_FILE
 
     trial_dir = mt10_run["checkpoint"].parent
     rows = [json.loads(line) for line in (trial_dir / "result.json").read_text().splitlines()]

@@ -15,13 +15,11 @@ import numpy as np
 from rllib_moore.envs.task_sets import short_task_name
 from rllib_moore.errors import UsageError
 from rllib_moore.provenance import PROVENANCE_FILE
+from rllib_moore.trial_files import FINAL_EVALUATION_FILE
 
 X_KEY = "num_env_steps_sampled_lifetime"
 # An evaluation's x: the env steps of the weights it evaluated (older runs lack it: X_KEY).
 EVAL_X_KEY = "evaluation/weights_env_steps"
-# <trial>/final_evaluation.json: the evaluation of a trial's final weights, one result row
-# (written by rllib_moore.checkpoints.write_final_evaluation when a trial ends).
-FINAL_EVALUATION_FILE = "final_evaluation.json"
 SUCCESS_KEY = "evaluation/env_runners/success_rate_mean"
 RETURN_KEY = "evaluation/env_runners/episode_return_mean"
 # Config keys (settings' names) that method_label spells out, that tell the seeds of one method
