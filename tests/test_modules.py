@@ -249,12 +249,12 @@ def test_multi_head_routes_samples_in_order(path, hidden):
 
 def test_multi_head_init_is_that_of_separate_heads():
     """The stacked weights start as T separately built PyTorch MLPs would (same seed, same order)."""
-    from rllib_moore.modules.heads import _mlp
+    from rllib_moore.modules.layers import tanh_mlp
 
     torch.manual_seed(3)
     head = MultiHead(num_tasks=3, in_dim=6, out_dim=2, hidden=8)
     torch.manual_seed(3)
-    separate = [_mlp(6, 8, 2) for _ in range(3)]
+    separate = [tanh_mlp(6, 8, 2) for _ in range(3)]
     for t, mlp in enumerate(separate):
         for depth, linear in enumerate([mlp[0], mlp[2]]):
             torch.testing.assert_close(head.weights[depth][t], linear.weight.T, rtol=0, atol=0)

@@ -241,3 +241,13 @@ def register_task_set(name: str) -> None:
     from ray import tune
 
     tune.register_env(name, lambda config: make_multitask_env(config, name))
+
+
+def check_multitask_space(space: gym.Space) -> tuple[gym.spaces.Box, int]:
+    """(the task's observation space, the number of tasks) of a task-id observation space."""
+    if not (isinstance(space, gym.spaces.Dict) and OBS in space.spaces and TASK_ID in space.spaces):
+        raise ValueError(
+            f"observation space {space} has no task id; use an env registered by rllib_moore "
+            f"(observations {{'{OBS}': ..., '{TASK_ID}': ...}}), see `rllib list`"
+        )
+    return space[OBS], int(space[TASK_ID].n)

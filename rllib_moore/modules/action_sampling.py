@@ -8,13 +8,14 @@ here, the few tensor ops below ~60 us. Same distributions as RLlib's.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 from ray.rllib.core.columns import Columns
 from ray.rllib.core.distribution.torch.torch_distribution import TorchCategorical, TorchSquashedGaussian
 
 from rllib_moore.envs.multitask import OBS, TASK_ID
-from rllib_moore.modules.sac_module import squashed_gaussian
 
 
 def exploration_dist_inputs(module, observations: list[dict], device: torch.device) -> torch.Tensor:
@@ -35,6 +36,18 @@ def categorical(logits: torch.Tensor, generator: torch.Generator | None = None) 
     logp = torch.log_softmax(logits, dim=-1)
     actions = torch.multinomial(logp.exp(), 1, replacement=True, generator=generator)  # [B, 1]
     return actions.squeeze(1), logp.gather(1, actions).squeeze(1)
+
+
+def squashed_gaussian(dist_inputs: torch.Tensor, generator: torch.Generator | None = None,
+                      ) -> tuple[torch.Tensor, torch.Tensor]:
+    """(tanh(mu + sigma * eps), log-prob) from [B, 2|A|] = [mean, log_std]; reparameterised."""
+    mean, log_std = dist_inputs.chunk(2, dim=-1)
+    eps = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+    u = mean + log_std.exp() * eps
+    # Normal log-density of u minus log|d tanh(u)/du| = 2 (log 2 - u - softplus(-2u)).
+    logp = -0.5 * eps.pow(2) - log_std - 0.5 * math.log(2 * math.pi)
+    logp = logp - 2.0 * (math.log(2.0) - u - torch.nn.functional.softplus(-2.0 * u))
+    return torch.tanh(u), logp.sum(-1)
 
 
 def sample_actions(dist_cls: type, dist_inputs: torch.Tensor, generator: torch.Generator | None = None,

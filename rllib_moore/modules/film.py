@@ -20,6 +20,7 @@ from torch import nn
 from rllib_moore.modules.config import NetworkConfig, NetworkSpec
 from rllib_moore.modules.experts import ConvExperts, representation_size
 from rllib_moore.modules.heads import build_head
+from rllib_moore.modules.layers import relu_mlp
 from rllib_moore.modules.method import Method
 from rllib_moore.modules.task_context import TASK_CONTEXT_RULES, TaskContext, check_no_task_id_input
 
@@ -29,10 +30,7 @@ def build_trunk(input_shape: tuple[int, ...], hidden: tuple[int, ...]) -> nn.Seq
     if len(input_shape) == 3:
         return ConvExperts(1, input_shape).net
     if len(input_shape) == 1:
-        layers: list[nn.Module] = []
-        for d_in, d_out in zip((input_shape[0], *hidden[:-1]), hidden):
-            layers += [nn.ReLU(), nn.Linear(d_in, d_out)] if layers else [nn.Linear(d_in, d_out)]
-        return nn.Sequential(*layers)
+        return relu_mlp((input_shape[0], *hidden))
     raise ValueError(f"observation shape {input_shape} is not supported; use [C, H, W] images or flat vectors")
 
 

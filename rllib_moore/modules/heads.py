@@ -6,22 +6,8 @@ import torch
 from torch import nn
 
 from rllib_moore.modules.config import NetworkConfig
+from rllib_moore.modules.layers import Hidden, tanh_mlp
 from rllib_moore.modules.precision import float32_under_autocast
-
-
-Hidden = int | tuple[int, ...] | None  # model_config.head_hidden: one hidden layer, several, or none
-
-
-def _mlp(in_dim: int, hidden: Hidden, out_dim: int) -> nn.Module:
-    """Linear layers of widths in_dim -> *hidden -> out_dim, tanh between them (one Linear without hidden)."""
-    widths = () if hidden is None else (hidden,) if isinstance(hidden, int) else tuple(hidden)
-    if not widths:
-        return nn.Linear(in_dim, out_dim)
-    dims = (in_dim, *widths, out_dim)
-    layers: list[nn.Module] = []
-    for i, (d_in, d_out) in enumerate(zip(dims, dims[1:])):
-        layers += [nn.Tanh(), nn.Linear(d_in, d_out)] if i else [nn.Linear(d_in, d_out)]
-    return nn.Sequential(*layers)
 
 
 def is_grouped(task_id: torch.Tensor) -> bool:
@@ -44,7 +30,7 @@ class MultiHead(nn.Module):
 
     def __init__(self, num_tasks: int, in_dim: int, out_dim: int, hidden: Hidden = 128):
         super().__init__()
-        per_task = [_mlp(in_dim, hidden, out_dim) for _ in range(num_tasks)]  # the init of T separate heads
+        per_task = [tanh_mlp(in_dim, hidden, out_dim) for _ in range(num_tasks)]  # the init of T separate heads
         layers = zip(*([m] if isinstance(m, nn.Linear) else [l for l in m if isinstance(l, nn.Linear)] for m in per_task))
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
@@ -116,7 +102,7 @@ class SingleHead(nn.Module):
     def __init__(self, num_tasks: int, in_dim: int, out_dim: int, hidden: Hidden = 128):
         super().__init__()
         self.num_tasks = num_tasks
-        self.head = _mlp(in_dim + num_tasks, hidden, out_dim)
+        self.head = tanh_mlp(in_dim + num_tasks, hidden, out_dim)
 
     @float32_under_autocast
     def forward(self, v: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:

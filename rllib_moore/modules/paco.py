@@ -23,10 +23,9 @@ from torch import nn
 from torch.func import functional_call
 
 from rllib_moore.modules.config import NetworkConfig, NetworkSpec
-from rllib_moore.modules.heads import _mlp
+from rllib_moore.modules.layers import CNNEmbedding, tanh_mlp
 from rllib_moore.modules.method import Method
 from rllib_moore.rules import integer
-from rllib_moore.modules.soft_modules import CNNEmbedding
 
 RESET_INTERPOLATE, RESET_COPY = "interpolate", "copy"  # PaCo's two w-reset rules (reset_task_weights_)
 
@@ -35,7 +34,7 @@ def build_template(input_shape: tuple[int, ...], out_dim: int, cfg: NetworkConfi
     """The single-task network whose parameters PaCo composes."""
     if len(input_shape) == 3:
         cnn = CNNEmbedding(input_shape)
-        return nn.Sequential(cnn, nn.Tanh(), _mlp(cnn.out_dim, cfg.head_hidden, out_dim))
+        return nn.Sequential(cnn, nn.Tanh(), tanh_mlp(cnn.out_dim, cfg.head_hidden, out_dim))
     dims = (input_shape[0], *cfg.expert_hidden)
     layers: list[nn.Module] = []
     for d_in, d_out in zip(dims, dims[1:]):

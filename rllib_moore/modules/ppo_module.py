@@ -12,7 +12,7 @@ from ray.rllib.core.rl_module.apis import InferenceOnlyAPI, ValueFunctionAPI
 from ray.rllib.core.rl_module.torch.torch_rl_module import TorchRLModule
 from ray.rllib.utils.annotations import override
 
-from rllib_moore.envs.multitask import OBS, TASK_ID
+from rllib_moore.envs.multitask import OBS, TASK_ID, check_multitask_space
 from rllib_moore.modules.experts import build_experts as experts_of_shape
 from rllib_moore.modules.config import NetworkSpec
 from rllib_moore.modules.methods import build_method, network_config
@@ -23,16 +23,6 @@ from rllib_moore.modules.transfer import load_frozen_experts
 def build_experts(obs_space: gym.spaces.Box, k: int) -> torch.nn.Module:
     """The paper's CNN for image observations [C, H, W], its MLP for vectors."""
     return experts_of_shape(tuple(obs_space.shape), k)
-
-
-def check_multitask_space(space: gym.Space) -> tuple[gym.spaces.Box, int]:
-    """(the task's observation space, the number of tasks) of a task-id observation space."""
-    if not (isinstance(space, gym.spaces.Dict) and OBS in space.spaces and TASK_ID in space.spaces):
-        raise ValueError(
-            f"observation space {space} has no task id; use an env registered by rllib_moore "
-            f"(observations {{'{OBS}': ..., '{TASK_ID}': ...}}), see `rllib list`"
-        )
-    return space[OBS], int(space[TASK_ID].n)
 
 
 class MoorePPOTorchRLModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):

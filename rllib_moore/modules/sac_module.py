@@ -19,10 +19,10 @@ from ray.rllib.core.rl_module.torch.torch_rl_module import TorchRLModule
 from ray.rllib.utils.annotations import override
 from torch.func import functional_call
 
-from rllib_moore.envs.multitask import OBS, TASK_ID
+from rllib_moore.envs.multitask import OBS, TASK_ID, check_multitask_space
+from rllib_moore.modules.action_sampling import squashed_gaussian
 from rllib_moore.modules.config import NetworkConfig, NetworkSpec
 from rllib_moore.modules.methods import build_method, network_config
-from rllib_moore.modules.ppo_module import check_multitask_space
 
 LOG_STD_MIN, LOG_STD_MAX = -10.0, 2.0
 # The MetaWorld networks (docs/authors_settings.md, Meta-World: MTSAC settings): Linear(400 -> 2|A|) heads,
@@ -37,18 +37,6 @@ NEW_ACTION_LOGP = "new_action_logp"      # log pi(a~ | s), a~ ~ pi(. | s), repar
 Q_NEW_ACTION = "q_new_action"            # min_i Q_i(s, a~), critics' weights frozen
 NEXT_LOGP = "next_logp"                  # log pi(a' | s'), no gradient
 TARGET_Q_NEXT = "target_q_next"          # min_i Q_target_i(s', a'), no gradient
-
-
-def squashed_gaussian(dist_inputs: torch.Tensor, generator: torch.Generator | None = None,
-                      ) -> tuple[torch.Tensor, torch.Tensor]:
-    """(tanh(mu + sigma * eps), log-prob) from [B, 2|A|] = [mean, log_std]; reparameterised."""
-    mean, log_std = dist_inputs.chunk(2, dim=-1)
-    eps = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
-    u = mean + log_std.exp() * eps
-    # Normal log-density of u minus log|d tanh(u)/du| = 2 (log 2 - u - softplus(-2u)).
-    logp = -0.5 * eps.pow(2) - log_std - 0.5 * math.log(2 * math.pi)
-    logp = logp - 2.0 * (math.log(2.0) - u - torch.nn.functional.softplus(-2.0 * u))
-    return torch.tanh(u), logp.sum(-1)
 
 
 class MooreSACTorchRLModule(TorchRLModule, QNetAPI, TargetNetworkAPI, InferenceOnlyAPI):

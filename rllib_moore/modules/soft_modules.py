@@ -20,30 +20,10 @@ import torch
 from torch import nn
 
 from rllib_moore.modules.config import NetworkConfig, NetworkSpec
-from rllib_moore.modules.experts import ConvExperts
 from rllib_moore.modules.heads import build_head
+from rllib_moore.modules.layers import CNNEmbedding, relu_mlp
 from rllib_moore.modules.method import Method
 from rllib_moore.rules import Rule, integer, list_of
-
-
-def _relu_mlp(dims: tuple[int, ...]) -> nn.Sequential:
-    """Linear layers of widths dims, ReLU between them, a linear last layer."""
-    layers: list[nn.Module] = []
-    for i, (d_in, d_out) in enumerate(zip(dims, dims[1:])):
-        layers += [nn.ReLU(), nn.Linear(d_in, d_out)] if i else [nn.Linear(d_in, d_out)]
-    return nn.Sequential(*layers)
-
-
-class CNNEmbedding(nn.Module):
-    """f(s) of an image: the paper's MiniGrid CNN (one expert), flattened: [B, C, H, W] -> [B, 1024]."""
-
-    def __init__(self, obs_shape: tuple[int, int, int]):
-        super().__init__()
-        self.cnn = ConvExperts(1, obs_shape)
-        self.out_dim = self.cnn.out_dim
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.cnn(obs)[:, 0]  # [B, d]
 
 
 class ModuleLayer(nn.Module):
@@ -77,7 +57,7 @@ class RoutingNetwork(nn.Module):
         m, h = num_modules, hidden[-1]
         self.num_modules = m
         self.task_embedding = nn.Linear(num_tasks, embed_dim)  # h(c) = W one_hot(c) + b
-        self.trunk = _relu_mlp((embed_dim, *hidden))
+        self.trunk = relu_mlp((embed_dim, *hidden))
         self.first = nn.Linear(h, m * m)
         # layers 2..L-1 give [m, m] matrices, the last gives q [m]; each reads all earlier probabilities
         self.conditions = nn.ModuleList(nn.Linear(l * m * m, h) for l in range(1, num_layers))
@@ -104,7 +84,7 @@ class SoftModulesNetwork(nn.Module):
             self.state_embedding: nn.Module = CNNEmbedding(input_shape)
             embed_dim = self.state_embedding.out_dim
         else:
-            self.state_embedding = _relu_mlp((input_shape[0], *cfg.embedding_hidden))
+            self.state_embedding = relu_mlp((input_shape[0], *cfg.embedding_hidden))
             embed_dim = cfg.embedding_hidden[-1]
         m, width = cfg.num_modules, cfg.module_hidden
         self.routing = RoutingNetwork(embed_dim, num_tasks, cfg.num_layers, m, tuple(cfg.routing_hidden))
