@@ -96,8 +96,17 @@ def read_experiment_file(path: str | os.PathLike) -> dict[str, dict]:
     file = Path(path)
     if not file.is_file():
         raise UsageError(f"experiment file '{path}' does not exist; give the path of a YAML file such as tuned_examples/minigrid_mt3_moore.yaml")
+    data = file.read_bytes()
     try:
-        experiments = yaml.safe_load(file.read_text())
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = data[:e.start].count(b"\n") + 1
+        raise UsageError(f"'{path}' is not UTF-8 text (byte 0x{data[e.start]:02x} at line {line}); save it as UTF-8 "
+                         f"(e.g. iconv -f latin1 -t utf-8 OLD > NEW)") from None
+    try:
+        experiments = yaml.load(text, Loader=_UniqueKeyLoader)
+    except DuplicateKeyError as e:
+        raise UsageError(f"'{path}' {e}") from None
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
@@ -105,6 +114,55 @@ def read_experiment_file(path: str | os.PathLike) -> dict[str, dict]:
     if not isinstance(experiments, dict) or not experiments:
         raise UsageError(f"'{path}' must map experiment names to {{run, env, stop, config}}; see README.md 'YAML schema'")
     return experiments
+
+
+class DuplicateKeyError(yaml.YAMLError):
+    """A mapping of the file names one key twice (PyYAML would silently keep the last)."""
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """yaml.safe_load's loader, but a key given twice in one mapping is a DuplicateKeyError."""
+
+    def construct_document(self, node):
+        self._root = node
+        return super().construct_document(node)
+
+    def construct_mapping(self, node, deep=False):
+        if isinstance(node, yaml.MappingNode):
+            seen = {}
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":  # `<<: *defaults`: its keys may be given again
+                    continue
+                key, line = self.construct_object(key_node, deep=True), key_node.start_mark.line + 1
+                try:
+                    first = seen.get(key)
+                except TypeError:  # an unhashable key: SafeConstructor's own error
+                    continue
+                seen[key] = line
+                if first is not None:
+                    lines = f"lines {first} and {line}" if first != line else f"line {line}"
+                    if node is self._root:
+                        raise DuplicateKeyError(f"names experiment '{key}' twice ({lines}: only the last would run); "
+                                                f"give each experiment its own name")
+                    raise DuplicateKeyError(f"gives {_place(self._root, node) or 'a mapping'} the key '{key}' twice "
+                                            f"({lines}: only the last would count); keep one of them")
+        return super().construct_mapping(node, deep=deep)
+
+
+def _place(root: yaml.Node, target: yaml.Node, where: str = "") -> str | None:
+    """The dotted place of the mapping node `target` under `root`, e.g. 'exp.config.model_config'."""
+    if root is target:
+        return where
+    children = []
+    if isinstance(root, yaml.MappingNode):
+        children = [(child, f"{where}.{key.value}" if where else str(key.value)) for key, child in root.value]
+    elif isinstance(root, yaml.SequenceNode):
+        children = [(child, f"{where}[{i}]") for i, child in enumerate(root.value)]
+    for child, place in children:
+        found = _place(child, target, place)
+        if found is not None:
+            return found
+    return None
 
 
 def apply_overrides(experiments: dict[str, dict], overrides: Overrides) -> dict[str, dict]:

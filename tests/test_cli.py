@@ -110,17 +110,26 @@ BAD_YAML = {
     "notamapping.yaml": ("- a\n- b\n", "must map experiment names"),
     "method.yaml": ("exp:\n  run: MTPPO\n  env: minigrid/MT3\n  config:\n    model_config: {method: moorr}\n",
                     "config.model_config.method: 'moorr' is invalid; did you mean 'moore'?"),
+    "latin1.yaml": ("exp:\n  run: MTPPO  # caf\u00e9\n  env: minigrid/MT3\n".encode("latin-1"),
+                    "'latin1.yaml' is not UTF-8 text (byte 0xe9 at line 2); save it as UTF-8"),
+    "experiment_twice.yaml": ("exp:\n  run: MTPPO\n  env: minigrid/MT3\nexp:\n  run: MTPPO\n  env: minigrid/MT5\n",
+                              "'experiment_twice.yaml' names experiment 'exp' twice (lines 1 and 4: only the last would run); "
+                              "give each experiment its own name"),
+    "key_twice.yaml": ("exp:\n  run: MTPPO\n  env: minigrid/MT3\n  config:\n    model_config: {method: moore, method: moe}\n",
+                       "'key_twice.yaml' gives exp.config.model_config the key 'method' twice (line 5: only the last would "
+                       "count); keep one of them"),
 }
+# Run through the `rllib` command itself (the others through its main(), console.py's rllib_main).
+THROUGH_THE_COMMAND = ("method.yaml", "latin1.yaml", "experiment_twice.yaml")
 
 
 @pytest.mark.parametrize("name", sorted(BAD_YAML))
 def test_bad_experiment_file(tmp_path, name):
     text, message = BAD_YAML[name]
     if text is not None:
-        (tmp_path / name).write_text(text)
+        (tmp_path / name).write_bytes(text if isinstance(text, bytes) else text.encode())
     args = ("train", "file", name, "--storage-path", str(tmp_path / "results"))
-    # One through the `rllib` command itself, the others through its main() (console.py's rllib_main).
-    out = rllib(*args, cwd=tmp_path, timeout=120) if name == "method.yaml" else rllib_main(*args, cwd=tmp_path)
+    out = rllib(*args, cwd=tmp_path, timeout=120) if name in THROUGH_THE_COMMAND else rllib_main(*args, cwd=tmp_path)
     assert out.returncode == 2, out.stderr
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("rllib: error:"), out.stderr
