@@ -118,6 +118,10 @@ BAD_YAML = {
     "key_twice.yaml": ("exp:\n  run: MTPPO\n  env: minigrid/MT3\n  config:\n    model_config: {method: moore, method: moe}\n",
                        "'key_twice.yaml' gives exp.config.model_config the key 'method' twice (line 5: only the last would "
                        "count); keep one of them"),
+    "task_twice.yaml": ("exp:\n  run: MTPPO\n  env: custom\n  config:\n    env_config:\n      tasks: [MiniGrid-Empty-5x5-v0, "
+                        "MiniGrid-DoorKey-5x5-v0, MiniGrid-Empty-5x5-v0]\n",
+                        "experiment 'exp': env_config.tasks: task 'MiniGrid-Empty-5x5-v0' is listed twice (items 0 and 2); "
+                        "list each task once"),
 }
 # Run through the `rllib` command itself (the others through its main(), console.py's rllib_main).
 THROUGH_THE_COMMAND = ("method.yaml", "latin1.yaml", "experiment_twice.yaml")

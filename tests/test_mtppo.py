@@ -308,10 +308,12 @@ class NaNRewardEnv(gym.Env):
 
 
 def nan_config(max_in_a_row: int) -> MTPPOConfig:
-    gym.register("RllibMooreTest/NaNReward-v0", entry_point=NaNRewardEnv)
+    tasks = ["RllibMooreTest/NaNReward-v0", "RllibMooreTest/NaNReward2-v0"]  # two ids: a task set lists each task once
+    for task in tasks:
+        gym.register(task, entry_point=NaNRewardEnv)
     cfg = (
         MTPPOConfig()
-        .environment("nan-test", env_config={"tasks": ["RllibMooreTest/NaNReward-v0", "RllibMooreTest/NaNReward-v0"]})
+        .environment("nan-test", env_config={"tasks": tasks})
         .rl_module(model_config={"method": "moore", "num_experts": 2, "head_hidden": 16})
         .multitask(steps_per_task=20, minibatch_size_per_task=10, eval_episodes_per_task=1)
         .training(num_epochs=1)

@@ -240,7 +240,7 @@ resume-wide:
   stop: {training_iteration: 4}
   config:
     seed: {grid_search: [0, 0]}  # trial 00000 runs straight through: the reference of 00001
-    env_config: {tasks: ["wide_env:WideObs-v0", "wide_env:WideObs-v0"]}
+    env_config: {tasks: ["wide_env:WideObs-v0", "wide_env:WideObs2-v0"]}
     model_config: {method: moore, num_experts: 2, expert_hidden: [16]}
     steps_per_iteration: 50
     learning_starts_per_task: 10

@@ -1,9 +1,9 @@
-"""`WideObs-v0`, a continuous-control task with a 20,000-d observation, for tests/test_resume.py:
-two such tasks fill an MTSAC replay with 160 kB a transition, so writing a checkpoint's replay
-takes long enough for a test to kill the run in the middle of it.
+"""`WideObs-v0` and its copy `WideObs2-v0`, a continuous-control task with a 20,000-d observation,
+for tests/test_resume.py: the two tasks fill an MTSAC replay with 160 kB a transition, so writing a
+checkpoint's replay takes long enough for a test to kill the run in the middle of it.
 
 Trial processes import it by name (`wide_env:WideObs-v0`, gymnasium's module:id form; the test
-puts tests/ on PYTHONPATH), which registers the id there.
+puts tests/ on PYTHONPATH), which registers the ids there.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-ENV_ID = "WideObs-v0"
+ENV_IDS = ("WideObs-v0", "WideObs2-v0")  # two tasks of the same env: a task set lists each id once
 OBS_DIM = 20_000
 EPISODE_STEPS = 50
 
@@ -35,5 +35,6 @@ class WideObsEnv(gym.Env):
         return self._obs(), -float(np.square(action).sum()), False, self.t >= EPISODE_STEPS, {}
 
 
-if ENV_ID not in gym.registry:
-    gym.register(ENV_ID, entry_point=WideObsEnv)
+for env_id in ENV_IDS:
+    if env_id not in gym.registry:
+        gym.register(env_id, entry_point=WideObsEnv)

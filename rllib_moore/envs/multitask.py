@@ -189,8 +189,11 @@ def _custom_task_set(name: str, tasks: list[str]) -> TaskSet:
     """A task set of any gymnasium ids; MiniGrid ids get the paper's observation."""
     import minigrid  # noqa: F401
 
-    for task in tasks:
-        module, _, env_id = task.rpartition(":")  # gymnasium's "module:id": importing module registers id
+    env_ids = [task.rpartition(":")[2] for task in tasks]  # gymnasium's "module:id": importing module registers id
+    for i, task in enumerate(tasks):
+        if env_ids[i] in env_ids[:i]:  # two task ids of one task: twice its samples and its weight in the loss
+            raise ValueError(f"task '{task}' is listed twice (items {env_ids.index(env_ids[i])} and {i}); list each task once")
+        module, _, env_id = task.rpartition(":")
         if module:
             importlib.import_module(module)
         known = set(gym.registry)
