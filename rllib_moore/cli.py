@@ -8,6 +8,7 @@ this module parses the command line, runs Tune and prints.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import os
@@ -41,29 +42,47 @@ def train(args: argparse.Namespace) -> int:
     if args.resume and not any((storage / name).is_dir() for name in experiments):
         names = ", ".join(f"'{name}'" for name in experiments)
         raise UsageError(f"--resume: no experiment of this file ({names}) in {storage}; run it first without --resume, or pass its --storage-path")
-    for name, spec in experiments.items():
-        exp_dir = storage / name
-        if args.resume and exp_dir.is_dir():
-            check_resumed_as_started(exp_dir, name, started_as(spec, args))
-        if not args.resume and exp_dir.exists() and any(p.name != STARTED_AS_FILE for p in exp_dir.iterdir()):
-            raise UsageError(
-                f"results directory {exp_dir} already exists; pass --resume to continue it, "
-                f"or --storage-path DIR for a new one (nothing was overwritten)"
-            )
-
-    if not args.ray_address:
+    with contextlib.ExitStack() as locks:
+        # Each experiment's lock, held until the run ends: an existing directory's first, so that a run
+        # in progress is named as such; then, once every check passed, the new directories'.
+        locked = set()
         for name, spec in experiments.items():
-            spec_lib.check_trials_fit(name, spec, num_cpus=args.ray_num_cpus or os.cpu_count() or 1,
-                                      num_gpus=args.ray_num_gpus, local_mode=args.local_mode)
+            if (storage / name).is_dir():
+                locks.enter_context(experiment_lock(storage / name, name))
+                locked.add(name)
+            check_experiment_dir(storage / name, name, spec, args)
+        if not args.ray_address:
+            for name, spec in experiments.items():
+                spec_lib.check_trials_fit(name, spec, num_cpus=args.ray_num_cpus or os.cpu_count() or 1,
+                                          num_gpus=args.ray_num_gpus, local_mode=args.local_mode)
+        for name, spec in experiments.items():
+            if name not in locked:
+                locks.enter_context(experiment_lock(storage / name, name))
+                check_experiment_dir(storage / name, name, spec, args)  # again: a run may have started it meanwhile
+        return run_experiments(experiments, storage, args)
+
+
+def check_experiment_dir(exp_dir: Path, name: str, spec: dict, args: argparse.Namespace) -> None:
+    """UsageError where the experiment's directory holds results and this is not a --resume, or
+    where the --resume changes what the experiment started with."""
+    if args.resume and exp_dir.is_dir():
+        check_resumed_as_started(exp_dir, name, started_as(spec, args))
+    if not args.resume and exp_dir.exists() and any(p.name not in (STARTED_AS_FILE, LOCK_FILE) for p in exp_dir.iterdir()):
+        raise UsageError(
+            f"results directory {exp_dir} already exists; pass --resume to continue it, "
+            f"or --storage-path DIR for a new one (nothing was overwritten)"
+        )
+
+
+def run_experiments(experiments: dict[str, dict], storage: Path, args: argparse.Namespace) -> int:
+    """Starts Ray and runs the experiments one after the other; the exit status."""
+    from rllib_moore import spec as spec_lib
 
     # Tune saves the experiment state that --resume reads at most every 10 s by default: a kill
     # could then lose the iterations since. Every 2 s keeps a kill's loss to the last iteration.
     os.environ.setdefault("TUNE_GLOBAL_CHECKPOINT_S", "2")
     import ray
-    from ray import tune
 
-    from rllib_moore.algorithms import ALGORITHMS
-    from rllib_moore.checkpoints import final_evaluation_callback
     from rllib_moore.envs import register_envs
 
     ray.init(  # "local": a new instance, even where `ray start` left a cluster on this machine
@@ -74,36 +93,12 @@ def train(args: argparse.Namespace) -> int:
     register_envs()
     failed = False
     for name, spec in experiments.items():
-        algo_cls = ALGORITHMS[spec["run"]]
-        param_space = spec_lib.param_space(spec, storage, local_mode=args.local_mode, num_gpus=args.ray_num_gpus)
-        run_config = tune.RunConfig(
-            name=name,
-            storage_path=str(storage),
-            stop=spec.get("stop", {}),
-            checkpoint_config=checkpoint_config(spec, args),
-            callbacks=[_make_progress_printer()(), final_evaluation_callback()],
-            verbose=1 if args.verbose > 0 else 0,
-        )
         exp_path = str(storage / name)
-        # --resume continues the file: its finished experiments end at once, the interrupted one goes
-        # on from its checkpoints, the ones it had not reached start.
-        if args.resume and tune.Tuner.can_restore(exp_path):
-            # Tune does not save the param_space: without it again, the trials it creates after the
-            # restore keep the placeholders of their transfer references (sample_from) unresolved.
-            tuner = tune.Tuner.restore(exp_path, trainable=algo_cls, param_space=param_space, resume_errored=True)
-        else:
-            Path(exp_path).mkdir(parents=True, exist_ok=True)
-            (Path(exp_path) / STARTED_AS_FILE).write_text(json.dumps(started_as(spec, args), indent=1, sort_keys=True))
-            tuner = tune.Tuner(
-                algo_cls, param_space=param_space, run_config=run_config,
-                tune_config=tune.TuneConfig(num_samples=spec.get("num_samples", 1),
-                                            max_concurrent_trials=args.max_concurrent_trials),
-            )
         # Ctrl-C: Tune stops every trial at once, keeps the checkpoints it had recorded (a checkpoint
         # is recorded only once written in full) and saves its experiment state; a second Ctrl-C
         # skips that save, which then is the one of at most TUNE_GLOBAL_CHECKPOINT_S before.
         try:
-            results = tuner.fit()
+            results = tuner_of(name, spec, storage, args).fit()
             interrupted = not experiment_finished(exp_path, spec_lib.num_trials(spec))
         except KeyboardInterrupt:
             interrupted = True
@@ -118,6 +113,39 @@ def train(args: argparse.Namespace) -> int:
                 print(f"{name}: trial failed: {str(result.error).strip().splitlines()[-1]}", file=sys.stderr)
     ray.shutdown()
     return 1 if failed else 0
+
+
+def tuner_of(name: str, spec: dict, storage: Path, args: argparse.Namespace):
+    """The experiment's tune.Tuner: restored where --resume finds its state, else new."""
+    from ray import tune
+
+    from rllib_moore import spec as spec_lib
+    from rllib_moore.algorithms import ALGORITHMS
+    from rllib_moore.checkpoints import final_evaluation_callback
+
+    algo_cls = ALGORITHMS[spec["run"]]
+    param_space = spec_lib.param_space(spec, storage, local_mode=args.local_mode, num_gpus=args.ray_num_gpus)
+    exp_path = str(storage / name)
+    # --resume continues the file: its finished experiments end at once, the interrupted one goes
+    # on from its checkpoints, the ones it had not reached start.
+    if args.resume and tune.Tuner.can_restore(exp_path):
+        # Tune does not save the param_space: without it again, the trials it creates after the
+        # restore keep the placeholders of their transfer references (sample_from) unresolved.
+        return tune.Tuner.restore(exp_path, trainable=algo_cls, param_space=param_space, resume_errored=True)
+    (Path(exp_path) / STARTED_AS_FILE).write_text(json.dumps(started_as(spec, args), indent=1, sort_keys=True))
+    run_config = tune.RunConfig(
+        name=name,
+        storage_path=str(storage),
+        stop=spec.get("stop", {}),
+        checkpoint_config=checkpoint_config(spec, args),
+        callbacks=[_make_progress_printer()(), final_evaluation_callback()],
+        verbose=1 if args.verbose > 0 else 0,
+    )
+    return tune.Tuner(
+        algo_cls, param_space=param_space, run_config=run_config,
+        tune_config=tune.TuneConfig(num_samples=spec.get("num_samples", 1),
+                                    max_concurrent_trials=args.max_concurrent_trials),
+    )
 
 
 def resume_command(args: argparse.Namespace, storage: Path) -> str:
@@ -170,6 +198,35 @@ def checkpoint_kwargs(spec: dict, args: argparse.Namespace) -> dict:
 
 # <experiment dir>/started_as.json: what the experiment's first start gave Tune (started_as).
 STARTED_AS_FILE = "started_as.json"
+# <experiment dir>/rllib.lock: locked (flock) by the `rllib train file` that runs the experiment; holds its PID.
+LOCK_FILE = "rllib.lock"
+
+
+@contextlib.contextmanager
+def experiment_lock(exp_dir: Path, name: str):
+    """Holds the experiment's lock in the block (the OS lets go when the process ends, however it
+    ends: a killed run's lock file never blocks a resume); UsageError naming the PID of another holder."""
+    import fcntl
+
+    try:
+        exp_dir.mkdir(parents=True, exist_ok=True)
+        fd = os.open(exp_dir / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as e:
+        raise UsageError(f"cannot write in {exp_dir} ({e.strerror}); pass a --storage-path you can write to") from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "not yet written"
+            raise UsageError(
+                f"experiment '{name}' in {exp_dir.parent} is being run by another rllib train file (PID {holder}); "
+                f"wait for it to end (or stop it and --resume), or pass another --storage-path (nothing was changed)"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        os.close(fd)
 
 
 def started_as(spec: dict, args: argparse.Namespace) -> dict:

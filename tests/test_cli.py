@@ -7,6 +7,8 @@ import shutil
 
 import pytest
 
+from rllib_moore.cli import LOCK_FILE
+
 from console import MT3, ROOT, rllib, rllib_main
 
 
@@ -92,14 +94,14 @@ def test_resume_refuses_options_that_tune_would_ignore(trained):
     """A resumed experiment keeps its first start's stop, configs and checkpointing: a --resume that
     changes one is an error that names it, not a run that silently goes on without it."""
     results = trained["work"] / "results"
-    before = sorted((p.name, p.stat().st_mtime_ns) for p in results.rglob("*"))
+    before = sorted((p.name, p.stat().st_mtime_ns) for p in results.rglob("*") if p.name != LOCK_FILE)  # each run's PID
     longer = [a.replace('"training_iteration": 1', '"training_iteration": 3') for a in TRAINED_OPTIONS]
     for options, message in ((longer, "stop.training_iteration = 1, this command gives 3"),
                              ([*TRAINED_OPTIONS, "--config", '{"seed": 5}'], "config.seed = 0, this command gives 5")):
         out = rllib("train", "file", str(MT3), *options, "--resume", "--storage-path", str(results), cwd=trained["work"])
         assert out.returncode == 2, out.stderr[-2000:]
         assert f"--resume: experiment 'minigrid-mt3-moore' started with {message}" in out.stderr, out.stderr[-2000:]
-    assert sorted((p.name, p.stat().st_mtime_ns) for p in results.rglob("*")) == before
+    assert sorted((p.name, p.stat().st_mtime_ns) for p in results.rglob("*") if p.name != LOCK_FILE) == before
 
 
 # The file-level errors; every setting's error is tests/test_spec.py's (in-process, and seven of

@@ -29,6 +29,7 @@ from rllib_moore.algorithms.mtsac import REPLAY_STATE_FILE, load_replay_file, sa
 from rllib_moore.algorithms.replay import TaskBalancedReplay
 from rllib_moore.algorithms.run_state import BetweenEpisodesPickler, env_state, restore_env
 from rllib_moore.checkpoints import load_policy
+from rllib_moore.cli import LOCK_FILE
 from rllib_moore.envs import get_task_set
 
 TESTS = Path(__file__).resolve().parent
@@ -409,3 +410,58 @@ def test_run_killed_while_writing_a_checkpoint_resumes_from_the_last_complete_on
     assert last["iterations_since_restore"] == 4 - resume_from
     straight, resumed = (_last_checkpoint_weights(next(exp_dir.glob(f"*_{n}_*"))) for n in ("00000", "00001"))
     _assert_same_weights(straight, resumed)
+
+
+# ---------------------------------------------------------------------------------------
+# rllib train file: one run at a time per experiment.
+
+# SMALL_MT3's first trial alone, four iterations.
+ONE_TRIAL = ["--config", '{"seed": 0}']
+
+
+def _start(yaml_file: Path, storage: Path, env: dict, cwd: Path) -> subprocess.Popen:
+    """`rllib train file` of SMALL_MT3's first trial in its own session, its output piped."""
+    yaml_file.write_text(SMALL_MT3)
+    return subprocess.Popen(_train_args(yaml_file, storage) + ONE_TRIAL, cwd=cwd, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+
+
+def _read_until(proc: subprocess.Popen, marker: str, lines: list[str]) -> None:
+    """Reads proc's output into lines until a line holds marker (AssertionError if it ends first)."""
+    for line in proc.stdout:
+        lines.append(line)
+        if marker in line:
+            return
+    raise AssertionError("".join(lines)[-3000:])
+
+
+def test_one_run_at_a_time_per_experiment_and_a_killed_runs_lock_does_not_block_its_resume(tmp_path):
+    """While a run holds its experiment's lock, a second `rllib train file` of it, --resume or not, is
+    refused before it starts Ray, naming the holder's PID, and changes nothing; once the holder is
+    killed (SIGKILL: its lock file stays), --resume runs."""
+    storage, env = tmp_path / "results", _cli_env(tmp_path)
+    exp_dir, yaml_file = storage / "resume-mt3", tmp_path / "mt3.yaml"
+    proc, lines = _start(yaml_file, storage, env, tmp_path), []
+    try:
+        _read_until(proc, "_00000 | it 1 | ", lines)
+        signal_session(proc.pid, signal.SIGSTOP)  # the holder stays, and stays at its iteration
+        _wait_until_session_stopped(proc)
+        before = sorted((p.name, p.stat().st_mtime_ns, p.stat().st_size) for p in exp_dir.rglob("*"))
+        for resume in ([], ["--resume"]):
+            out = subprocess.run(_train_args(yaml_file, storage) + ONE_TRIAL + resume, cwd=tmp_path, env=env,
+                                 capture_output=True, text=True, timeout=120)
+            assert out.returncode == 2, out.stdout[-2000:] + out.stderr[-2000:]
+            assert out.stderr.splitlines() == [
+                f"rllib: error: experiment 'resume-mt3' in {storage} is being run by another rllib train file (PID {proc.pid}); "
+                f"wait for it to end (or stop it and --resume), or pass another --storage-path (nothing was changed)"]
+        assert sorted((p.name, p.stat().st_mtime_ns, p.stat().st_size) for p in exp_dir.rglob("*")) == before
+        signal_session(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        signal_session(proc.pid, signal.SIGKILL)
+    assert (exp_dir / LOCK_FILE).read_text() == f"{proc.pid}\n"  # the killed run's lock file is still there
+    out = subprocess.run(_train_args(yaml_file, storage) + ONE_TRIAL + ["--resume"], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    last = json.loads(next(exp_dir.glob("*_00000_*/result.json")).read_text().splitlines()[-1])
+    assert last["training_iteration"] == 4
