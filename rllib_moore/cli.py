@@ -13,6 +13,7 @@ import json
 import logging
 import os
 import shlex
+import signal
 import sys
 from pathlib import Path
 
@@ -91,27 +92,29 @@ def run_experiments(experiments: dict[str, dict], storage: Path, args: argparse.
         runtime_env={"env_vars": {"RAY_DEDUP_LOGS": "0"}} if args.ray_address else None,
     )
     register_envs()
-    failed = False
-    for name, spec in experiments.items():
-        exp_path = str(storage / name)
-        # Ctrl-C: Tune stops every trial at once, keeps the checkpoints it had recorded (a checkpoint
-        # is recorded only once written in full) and saves its experiment state; a second Ctrl-C
-        # skips that save, which then is the one of at most TUNE_GLOBAL_CHECKPOINT_S before.
-        try:
-            results = tuner_of(name, spec, storage, args).fit()
-            interrupted = not experiment_finished(exp_path, spec_lib.num_trials(spec))
-        except KeyboardInterrupt:
-            interrupted = True
-        if interrupted:
-            print(f"rllib: interrupted; resume with: {resume_command(args, storage)}", flush=True)
-            ray.shutdown()
-            return 130
-        print(f"{name}: results in {exp_path}")
-        for result in results:
-            if result.error:
-                failed = True
-                print(f"{name}: trial failed: {str(result.error).strip().splitlines()[-1]}", file=sys.stderr)
-    ray.shutdown()
+    failed, signals = False, []
+    with stopping_as_ctrl_c(signals):  # after ray.init: it replaces Ray's SIGTERM handler
+        for name, spec in experiments.items():
+            exp_path = str(storage / name)
+            # Ctrl-C: Tune stops every trial at once, keeps the checkpoints it had recorded (a checkpoint
+            # is recorded only once written in full) and saves its experiment state; a second Ctrl-C
+            # skips that save, which then is the one of at most TUNE_GLOBAL_CHECKPOINT_S before.
+            # SIGTERM and SIGHUP do the same (stopping_as_ctrl_c).
+            try:
+                results = tuner_of(name, spec, storage, args).fit()
+                interrupted = not experiment_finished(exp_path, spec_lib.num_trials(spec))
+            except KeyboardInterrupt:
+                interrupted = True
+            if interrupted:
+                print(f"rllib: interrupted; resume with: {resume_command(args, storage)}", flush=True)
+                ray.shutdown()
+                return 128 + (signals[0] if signals else signal.SIGINT)
+            print(f"{name}: results in {exp_path}")
+            for result in results:
+                if result.error:
+                    failed = True
+                    print(f"{name}: trial failed: {str(result.error).strip().splitlines()[-1]}", file=sys.stderr)
+        ray.shutdown()
     return 1 if failed else 0
 
 
@@ -146,6 +149,31 @@ def tuner_of(name: str, spec: dict, storage: Path, args: argparse.Namespace):
         tune_config=tune.TuneConfig(num_samples=spec.get("num_samples", 1),
                                     max_concurrent_trials=args.max_concurrent_trials),
     )
+
+
+@contextlib.contextmanager
+def stopping_as_ctrl_c(signals: list[int]):
+    """In the block, SIGTERM (what `kill`, Kubernetes and batch schedulers send before a kill) and SIGHUP
+    (the terminal went away) do what Ctrl-C does: the first goes to the SIGINT handler (Tune's, which
+    stops the run), a second raises KeyboardInterrupt at once. `signals` gets their numbers. A SIGHUP
+    ignored when the command started (nohup) stays ignored."""
+
+    def stop(signum, frame):
+        first = not signals
+        signals.append(signum)
+        on_sigint = signal.getsignal(signal.SIGINT)
+        if first and callable(on_sigint):
+            on_sigint(signal.SIGINT, frame)
+        else:
+            raise KeyboardInterrupt
+
+    caught = [sig for sig in (signal.SIGTERM, signal.SIGHUP) if signal.getsignal(sig) is not signal.SIG_IGN]
+    before = {sig: signal.signal(sig, stop) for sig in caught}
+    try:
+        yield
+    finally:
+        for sig, handler in before.items():
+            signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
 
 
 def resume_command(args: argparse.Namespace, storage: Path) -> str:

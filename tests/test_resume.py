@@ -413,7 +413,7 @@ def test_run_killed_while_writing_a_checkpoint_resumes_from_the_last_complete_on
 
 
 # ---------------------------------------------------------------------------------------
-# rllib train file: one run at a time per experiment.
+# rllib train file: SIGTERM and SIGHUP as Ctrl-C; one run at a time per experiment.
 
 # SMALL_MT3's first trial alone, four iterations.
 ONE_TRIAL = ["--config", '{"seed": 0}']
@@ -433,6 +433,42 @@ def _read_until(proc: subprocess.Popen, marker: str, lines: list[str]) -> None:
         if marker in line:
             return
     raise AssertionError("".join(lines)[-3000:])
+
+
+# Two signals of one kind sent at once may reach Python's handler once: the second is another kind.
+@pytest.mark.parametrize("signals, code", [((signal.SIGTERM,), 143), ((signal.SIGHUP, signal.SIGTERM), 129)])
+def test_sigterm_and_sighup_stop_as_ctrl_c_does(tmp_path, signals, code):
+    """SIGTERM (or SIGHUP) to the rllib process alone, as `kill PID` or Kubernetes sends it: the run
+    stops, keeps its recorded checkpoints, prints the resume line and exits 128 + the signal;
+    --resume continues. A second signal ends it at once (Tune's last save skipped)."""
+    storage, env = tmp_path / "results", _cli_env(tmp_path)
+    exp_dir = storage / "resume-mt3"
+    proc, lines = _start(tmp_path / "mt3.yaml", storage, env, tmp_path), []
+    try:
+        _read_until(proc, "_00000 | it 2 | ", lines)
+        while not _recorded_checkpoint_now(exp_dir):  # (a second signal skips Tune's last save)
+            assert proc.poll() is None, "".join(lines)[-3000:]
+            time.sleep(0.1)
+        for sig in signals:
+            os.kill(proc.pid, sig)
+        lines += proc.stdout.readlines()
+        proc.wait(timeout=120)
+    finally:
+        signal_session(proc.pid, signal.SIGKILL)
+    output = "".join(lines)
+    assert proc.returncode == code, output[-3000:]
+    hints = [line for line in lines if line.startswith("rllib: interrupted; resume with: ")]
+    assert len(hints) == 1 and "Traceback" not in output and "SIGTERM received" not in output, output[-3000:]
+    resume_from = _recorded_checkpoint(exp_dir)
+    assert resume_from >= 1
+    trial_dir = next(exp_dir.glob("*_00000_*"))
+    load_policy(trial_dir / f"checkpoint_{resume_from - 1:06d}")  # the recorded checkpoint is complete
+    if len(signals) > 1:
+        return  # the resume after a graceful stop is the single signal's
+    command = shlex.split(hints[0].split(": ", 2)[2])
+    out = subprocess.run([RLLIB, *command[1:]], cwd="/", env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    assert [(trial, int(it)) for trial, it, _ in PROGRESS.findall(out.stdout)] == [("00000", it) for it in range(resume_from + 1, 5)]
 
 
 def test_one_run_at_a_time_per_experiment_and_a_killed_runs_lock_does_not_block_its_resume(tmp_path):
