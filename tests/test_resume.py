@@ -2,8 +2,9 @@
 last bit, as N/2, a checkpoint, a restore and N/2 more: through the Python API (MTPPO on MT3,
 MTSAC on MT10 with reset_envs_each_iteration, the rule for the MuJoCo envs a checkpoint cannot
 save) and through `rllib train file` with Ctrl-C (MTPPO) or SIGKILL in the middle of a
-checkpoint's replay write (MTSAC) and `--resume`. Also: the package's own checkpoint file (the
-replay) is written atomically and loads with weights_only=True, and the sub-env states."""
+checkpoint's replay write (MTSAC) and `--resume`; SIGTERM and SIGHUP as Ctrl-C, and one run at a
+time per experiment (issue 41). Also: the package's own checkpoint file (the replay) is written
+atomically and loads with weights_only=True, and the sub-env states."""
 
 from __future__ import annotations
 
