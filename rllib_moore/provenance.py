@@ -78,8 +78,7 @@ def cpu_isa() -> str:
 
 
 def machine() -> dict:
-    """The CPU, its ISA and core count: the speed of a run, whether bf16 had hardware (README
-    "Speed") and whether another run can repeat it bit for bit."""
+    """The CPU, its ISA and core count: the speed of a run, whether bf16 had hardware (docs/speed.md) and whether another run can repeat it bit for bit."""
     return {"cpu": cpu_model(), "isa": cpu_isa(), "cores": os.cpu_count()}
 
 

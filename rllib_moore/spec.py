@@ -5,7 +5,7 @@ The schema of RLlib's old tuned examples:
     <experiment name>:
       run: MTPPO                 # an algorithm of `rllib list`
       env: minigrid/MT3          # a task set of `rllib list`
-      stop: {training_iteration: 100}
+      stop: {training_iteration: 100}  # Tune's stop criteria: result keys and the values that end a trial
       config: {...}              # AlgorithmConfig fields; grid_search allowed anywhere
       checkpoint_config: {...}   # tune.CheckpointConfig fields (RLlib's old names accepted)
       num_samples: 1             # Tune's repeats of every grid point
@@ -112,7 +112,7 @@ def read_experiment_file(path: str | os.PathLike) -> dict[str, dict]:
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         raise UsageError(f"'{path}' is not valid YAML{where}: {getattr(e, 'problem', e)}; fix the YAML syntax there")
     if not isinstance(experiments, dict) or not experiments:
-        raise UsageError(f"'{path}' must map experiment names to {{run, env, stop, config}}; see README.md 'YAML schema'")
+        raise UsageError(f"'{path}' must map experiment names to {{run, env, stop, config}}; see docs/yaml.md")
     return experiments
 
 
@@ -222,7 +222,7 @@ def _check_experiment(spec: Any, earlier: list[str]) -> None:
     from rllib_moore.algorithms import ALGORITHMS  # here, not at the top: a bad file or option fails before torch loads
 
     if not isinstance(spec, dict):
-        raise SettingError("must be a mapping with run, env, stop and config keys; see README.md 'YAML schema'")
+        raise SettingError("must be a mapping with run, env, stop and config keys; see docs/yaml.md")
     for key in spec:
         if key not in EXPERIMENT_KEYS:
             raise SettingError(unknown_name_message("key", key, list(EXPERIMENT_KEYS)).replace(f"unknown key '{key}'", f"{key}: unknown key"))

@@ -27,6 +27,7 @@ LAYERS = {
     "rllib_moore.transfer": 4,
     "rllib_moore.analysis": 4,
     "rllib_moore.spec": 4,
+    "rllib_moore.reference": 4,
     "rllib_moore.cli": 5,
 }
 

@@ -1,4 +1,4 @@
-"""README's "Python API" section: its ```python snippets run as written (so they cannot drift)."""
+"""docs/python-api.md's ```python snippets and README's example run as written (so they cannot drift)."""
 
 from __future__ import annotations
 
@@ -14,13 +14,16 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def python_api_snippets() -> list[str]:
-    """The ```python blocks of README.md's "## Python API" section, in order."""
-    text = (ROOT / "README.md").read_text()
-    m = re.search(r"^## Python API\n(.*?)(?=^## )", text, re.S | re.M)
-    assert m, 'README.md has no "## Python API" section'
-    blocks = re.findall(r"```python\n(.*?)```", m.group(1), re.S)
+    """The ```python blocks of docs/python-api.md, in order."""
+    blocks = re.findall(r"```python\n(.*?)```", (ROOT / "docs" / "python-api.md").read_text(), re.S)
     assert len(blocks) == 3, f"expected 3 python blocks (MTPPO, Tune, MTSAC), found {len(blocks)}"
     return blocks
+
+
+def readme_example() -> str:
+    """The one ```python block of README.md (its "In Python" example)."""
+    (block,) = re.findall(r"```python\n(.*?)```", (ROOT / "README.md").read_text(), re.S)
+    return block
 
 
 def run_snippets(code: str, cwd: Path) -> subprocess.CompletedProcess:
@@ -38,9 +41,10 @@ assert result["num_env_steps_sampled_lifetime"] == 64 * 3, result["num_env_steps
 assert results.num_errors == 0 and len(results) == 2, (results.num_errors, len(results))
 print("SEEDS", sorted(r.config["seed"] for r in results))
 """
-    out = run_snippets(mtppo + sweep + checks, tmp_path)
+    readme = readme_example() + '\nprint("README", algo.iteration)\n'
+    out = run_snippets(readme + mtppo + sweep + checks, tmp_path)
     assert out.returncode == 0, out.stderr[-3000:]
-    assert "SEEDS [0, 1]" in out.stdout, out.stdout[-2000:]
+    assert "SEEDS [0, 1]" in out.stdout and "README 1" in out.stdout, out.stdout[-2000:]
     assert (tmp_path / "mt3_moore_checkpoint" / "learner_group" / "learner" / "rl_module" / "default_policy").is_dir()
     trials = [p.parent for p in (tmp_path / "ray_results").glob("*/*/result.json")]
     assert len(trials) == 2, trials

@@ -1,7 +1,7 @@
 # MOORE with multi-task PPO on MiniGrid MT5: the paper's full schedule, 100 iterations x
 # 2000 vector steps x 5 tasks = 1000k env steps, evaluated every iteration (16 episodes
 # per task, stochastic policy, undiscounted return). Every setting not written here is the
-# paper's, as MTPPOConfig's default (README "Settings").
+# paper's, as MTPPOConfig's default (docs/algorithms.md).
 minigrid-mt5-moore:
   run: MTPPO
   env: minigrid/MT5

@@ -3,14 +3,14 @@
 # steps. This is the reference implementations' MTMHSAC ("Multi-Task RL Enables Parameter Scaling",
 # McLean et al. 2025: 370k actor parameters on MT10); here 372,880 actor and 692,820 twin-critic
 # parameters (`rllib list --params`). Every setting not written here is the paper's, as MTSACConfig's
-# default (README "Settings"); the wider networks: tuned_examples/sweeps/mt10_mtmhsac_scaling.yaml.
+# default (docs/algorithms.md); the wider networks: tuned_examples/sweeps/mt10_mtmhsac_scaling.yaml.
 mt10-mtmhsac:
   run: MTSAC
   env: metaworld/MT10-rand
   stop:
     num_env_steps_sampled_lifetime: 20000000
   checkpoint_config:
-    checkpoint_at_end: true  # the final weights, evaluated when the run ends (README, Result keys)
+    checkpoint_at_end: true  # the final weights, evaluated when the run ends (docs/result-keys.md)
   config:
     seed: 0
     model_config:

@@ -4,7 +4,7 @@
 # from PaCo's paper, so this is this package's MTSAC, not the paper's run.
 # An iteration is 10k vector steps (100k env steps); every iteration evaluates 10 episodes per
 # task (success at any step). Every setting not written here is the paper's, as MTSACConfig's
-# default (README "Settings"). Cut it short with --stop, put the learner on a GPU with
+# default (docs/algorithms.md). Cut it short with --stop, put the learner on a GPU with
 # --ray-num-gpus 1.
 mt10-mtsac:
   run: MTSAC
@@ -12,7 +12,7 @@ mt10-mtsac:
   stop:
     num_env_steps_sampled_lifetime: 20000000
   checkpoint_config:
-    checkpoint_at_end: true  # the final weights, evaluated when the run ends (README, Result keys)
+    checkpoint_at_end: true  # the final weights, evaluated when the run ends (docs/result-keys.md)
   config:
     seed: 0
     # The 50 goal/object variations of every task follow the seed (each run its own, as the

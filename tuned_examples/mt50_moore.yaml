@@ -2,7 +2,7 @@
 # (2M vector steps of all 50 tasks, one gradient update each), k = 6 experts, multi-head.
 # An iteration is 10k vector steps (500k env steps); every iteration evaluates 10 episodes per
 # task (success at any step). Every setting not written here is the paper's, as MTSACConfig's
-# default (README "Settings"). Cut it short with --stop, put the learner on a GPU with
+# default (docs/algorithms.md). Cut it short with --stop, put the learner on a GPU with
 # --ray-num-gpus 1.
 mt50-moore:
   run: MTSAC
@@ -10,7 +10,7 @@ mt50-moore:
   stop:
     num_env_steps_sampled_lifetime: 100000000
   checkpoint_config:
-    checkpoint_at_end: true  # the final weights, evaluated when the run ends (README, Result keys)
+    checkpoint_at_end: true  # the final weights, evaluated when the run ends (docs/result-keys.md)
   config:
     seed: 0
     # The 50 goal/object variations of every task follow the seed (each run its own, as the

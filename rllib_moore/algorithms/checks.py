@@ -145,7 +145,7 @@ def check_config_dict(config: AlgorithmConfig, values: Mapping[str, Any], place:
             close = difflib.get_close_matches(key, public, n=1, cutoff=0.6)
             hint = f"did you mean '{close[0]}'? " if close else ""
             raise SettingError(f"{place}.{key}: unknown key; {hint}use a field of {type(config).__name__} "
-                               f"(README 'YAML schema' and 'Settings' list them)")
+                               f"(docs/yaml.md and docs/algorithms.md list them)")
         default = getattr(_defaults(type(config)), attr, None)
         rule = rules.get(attr) or (rule_from_default(default) if default != DEPRECATED_VALUE else None)
         if rule is not None:

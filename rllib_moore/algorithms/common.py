@@ -65,7 +65,7 @@ def set_multitask_defaults(config: AlgorithmConfig) -> None:
     config.learner_num_threads = None
     # The learner's network forward passes: "fp32", or "bf16" (autocast: the experts' matmuls and
     # convolutions in bfloat16; weights, optimiser, losses, heads, Gram-Schmidt in float32;
-    # rllib_moore/modules/precision.py). fp32 here; the Meta-World tuned examples set bf16 (README "Speed").
+    # rllib_moore/modules/precision.py). fp32 here; the Meta-World tuned examples set bf16 (docs/speed.md).
     config.learner_precision = "fp32"
     # Updates with a non-finite loss or gradient are skipped and counted (learners/
     # __all_modules__/num_nonfinite_updates); this many in a row stop the run (0: never).

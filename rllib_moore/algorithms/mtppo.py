@@ -94,11 +94,11 @@ class MTPPOConfig(MultiTaskConfigMixin, PPOConfig):
         self.grad_clip = None
         # Multi-task settings.
         self.steps_per_task = 2000  # vector steps per iteration; each steps every task once
-        self.minibatch_size_per_task = 256
-        self.critic_lr = 1e-3
-        self.critic_num_epochs = 1
+        self.minibatch_size_per_task = 256  # policy minibatch rows per task (drawn at random from the whole batch)
+        self.critic_lr = 1e-3  # the critic's Adam learning rate (lr: the actor's)
+        self.critic_num_epochs = 1  # critic epochs per iteration
         self.critic_full_batch = True  # each critic epoch: one step on the whole batch's gradient
-        self.eval_episodes_per_task = 16
+        self.eval_episodes_per_task = 16  # evaluation episodes per task after every iteration (stochastic policy)
         self.pcgrad = False  # PCGrad: per-task gradients, conflicting ones projected (Yu et al. 2020)
         self.cosine_loss_coeff = 0.0  # weight of the mean |cosine| between expert outputs (0: off)
         set_multitask_defaults(self)

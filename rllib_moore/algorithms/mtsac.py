@@ -81,18 +81,18 @@ class MTSACConfig(MultiTaskConfigMixin, SACConfig):
         self.initial_alpha = 1.0
         self.target_entropy = "auto"  # -|A|
         # Multi-task settings.
-        self.batch_size_per_task = 128
-        self.replay_capacity_per_task = 1_000_000
-        self.learning_starts_per_task = 1500
+        self.batch_size_per_task = 128  # transitions per task in every update's batch (task-balanced replay)
+        self.replay_capacity_per_task = 1_000_000  # transitions each task's replay buffer holds
+        self.learning_starts_per_task = 1500  # the critics learn once every task's buffer holds this many
         self.actor_warmup_per_task = 3000  # the actor and alphas learn from here (= learning_starts: together)
         self.steps_per_iteration = 10_000  # vector steps (each steps every task once) per iteration
-        self.eval_episodes_per_task = 10
-        self.eval_protocol = "paper"  # or "metaworld": metaworld.evaluation, 50 episodes per task
-        self.store_replay_in_checkpoints = True
+        self.eval_episodes_per_task = 10  # evaluation episodes per task after every iteration
+        self.eval_protocol = "paper"  # "paper": eval_episodes_per_task per task; "metaworld": metaworld.evaluation, 50 episodes per task
+        self.store_replay_in_checkpoints = True  # checkpoints hold the replay buffers (an exact resume; large files)
         # PaCo's loss maskout and w-reset (method: paco only; algorithms/paco_maskout.py): the
         # authors' MT10 configuration.
-        self.paco_task_loss_threshold = 3e3
-        self.paco_reset_method = "interpolate"  # interpolate | copy | none
+        self.paco_task_loss_threshold = 3e3  # PaCo: a task whose critic loss exceeds this leaves the update and has its w_c reset
+        self.paco_reset_method = "interpolate"  # PaCo: a diverged task's new w_c: interpolate (of the others), copy (one other) or none
         set_multitask_defaults(self)
         # Each task's 10 episodes on 2 envs, 5 rounds: MT50's evaluation holds 100 Meta-World
         # envs (about 2 GB) instead of 500 (about 10 GB).

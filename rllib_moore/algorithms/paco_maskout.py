@@ -8,7 +8,7 @@ the rows' losses the same way). After the optimiser step that task's composition
 reset in every PaCo network of the module (`paco_reset_method`: modules/paco.py's
 reset_task_weights_); the target critics follow them by tau. Only for `method: paco`; every other
 method gets KeepAllRows. Our per-task loss is the critic loss 0.5 (Q1 - y)^2 + 0.5 (Q2 - y)^2
-(README "Methods" says why).
+(docs/methods.md says why).
 """
 
 from __future__ import annotations

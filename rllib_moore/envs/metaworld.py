@@ -10,7 +10,7 @@ authors' unseeded runs did.
 Not the paper's envs: the paper ran Meta-World's v2 envs (an old Meta-World commit on
 mujoco-py); these are Meta-World 3's v3 envs on the MuJoCo bindings, with the reward of
 `reward_function_version` (v2 by default, the paper's era; v1 the older one). Success rates are
-not directly comparable with the paper's tables (README, Settings of MTSAC).
+not directly comparable with the paper's tables (docs/algorithms.md, Settings of MTSAC).
 """
 
 from __future__ import annotations

@@ -121,8 +121,8 @@ def env_config_rules(env: str) -> dict[str, Rule]:
     rules = {"tasks": list_of(STRING)}  # any list of gymnasium ids instead of the named set
     if env.startswith("metaworld/"):
         rules[BENCHMARK_SEED] = integer(0)  # absent: the variations follow the trial's seed
-        rules[TRIAL_SEED] = integer(0)
-        rules[REWARD_FUNCTION_VERSION] = choice("v1", "v2")
+        rules[TRIAL_SEED] = integer(0)  # the trial's seed, set by the algorithm (not a setting of yours)
+        rules[REWARD_FUNCTION_VERSION] = choice("v1", "v2")  # Meta-World's reward function version
     return rules
 
 

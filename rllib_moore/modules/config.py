@@ -28,9 +28,9 @@ class NetworkSpec:
 class NetworkConfig:
     """What the YAML's `config.model_config` sets for the actor and the critic alike."""
 
-    method: str = "moore"
+    method: str = "moore"  # the network design: a method of the registry (modules/methods.py, `rllib list`)
     num_experts: int = 2  # 1 for a one-expert method, whatever the YAML says (modules/methods.py's network_config)
-    heads: str = "multi"
+    heads: str = "multi"  # "multi": one output function per task; "single": one shared, the one-hot task id appended
     expert_hidden: tuple[int, ...] = MLP_HIDDEN  # the MLP experts' hidden layers (vector inputs; the last is d)
     head_hidden: int | tuple[int, ...] | None = 128  # hidden units of each output function (a list: several layers); None: linear head
     task_encoder_init: str = "default"  # "default" (PyTorch) or "xavier" (MetaWorld)

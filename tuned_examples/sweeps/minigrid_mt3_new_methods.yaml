@@ -1,7 +1,7 @@
 # Issue 20's MiniGrid learning check of the methods MOORE is compared with: CARE, FiLM,
 # Soft-Modules and PaCo on MT3, multi-head, seeds 0-2, the full schedule (100 iterations x 2000
 # vector steps x 3 tasks = 600k env steps, evaluated every iteration), each on the CNN features as
-# README "Methods" describes; k = 2 where a method has a number of experts/encoders (CARE), the
+# docs/methods.md describes; k = 2 where a method has a number of experts/encoders (CARE), the
 # other sizes their defaults. One trial at a time (learner on both cores); --resume after an
 # interruption. MOORE, MOE and MTPPO on the same settings: minigrid_mt3_comparison.yaml (or the
 # committed docs/results/mt3/ runs); report them together with

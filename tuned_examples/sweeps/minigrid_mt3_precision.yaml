@@ -2,7 +2,7 @@
 # learner_precision settings, the full schedule (100 iterations x 2000 vector steps x 3 tasks =
 # 600k env steps, evaluated every iteration). Compare the last-10 mean and its 95% CI per precision:
 # `rllib report ray_results/mt3-precision`. On this 2-core machine bf16 makes an MT3 iteration
-# slower, not faster (README "Speed"); the sweep is about what bf16 does to learning (a GPU run).
+# slower, not faster (docs/speed.md); the sweep is about what bf16 does to learning (a GPU run).
 mt3-precision:
   run: MTPPO
   env: minigrid/MT3

@@ -1,7 +1,7 @@
 # MTMHSAC made wider on MetaWorld MT10-rand ("Multi-Task RL Enables Parameter Scaling", McLean et
 # al. 2025): one expert of three hidden layers of width w on [state, one-hot task id], one linear
 # head per task, 10 seeds, the full schedule. The widths give these actor + twin-critic parameter
-# counts (`rllib list --params` counts the defaults; README "Methods"):
+# counts (`rllib list --params` counts the defaults; docs/methods.md):
 #   w =  400:  372,880 actor +  692,820 critics =  1.07M  (tuned_examples/mt10_mtmhsac.yaml)
 #   w =  800: 1,385,680 actor + 2,665,620 critics =  4.05M  (MOORE k = 4: 1,379,320 + 2,715,300 = 4.09M)
 #   w = 1200: 3,038,480 actor + 5,918,420 critics =  8.96M  (about 9M)
