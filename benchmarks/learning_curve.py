@@ -2,7 +2,9 @@
 evaluation metric (mean and per task) at every iteration, the learner's losses, and where each
 iteration's wall-clock went (sampling, updates, evaluation).
 
-    python benchmarks/learning_curve.py ray_results/mt10-moore/<trial> --out benchmarks/results/mt10_moore_learning.json
+    python benchmarks/learning_curve.py ray_results/mt10-moore/<trial> --out benchmarks/results/mt10_moore_learning_45min.json
+
+(benchmarks/results/mt10_moore_learning_45min.json is one such curve: a 45-minute MT10 run.)
 """
 
 from __future__ import annotations

@@ -44,7 +44,7 @@ BUDGET_MIB = 60.0
 # The packages run_check.sh installs from the bundle (the project itself goes in with --no-deps -e .).
 TOP_LEVEL = ("rllib-moore",)
 
-# Dependencies the GPU image already has (device KINDS.md package list, read 2026-11-17); not bundled.
+# Dependencies the GPU machine's image already has (its package list as read on 2026-11-17); not bundled.
 ON_GPU_IMAGE = frozenset({
     "absl-py", "attrs", "certifi", "charset-normalizer", "click", "cloudpickle", "contourpy", "cycler",
     "etils", "filelock", "fonttools", "fsspec", "grpcio", "idna", "imageio", "jinja2", "kiwisolver",
