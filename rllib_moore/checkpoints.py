@@ -10,7 +10,7 @@ from pathlib import Path
 
 from rllib_moore.errors import UsageError
 from rllib_moore.modules.transfer import MODULE_PATH
-from rllib_moore.trial_files import FINAL_EVALUATION_FILE
+from rllib_moore.trial_files import FINAL_EVALUATION_FILE, damaged_checkpoint_message
 
 logger = logging.getLogger(__name__)
 
@@ -56,8 +56,11 @@ def checkpoint_algorithm_config(path: str | Path):
         raise UsageError(f"checkpoint '{path}' does not exist; pass a checkpoint_NNNNNN directory written by `rllib train file --checkpoint-at-end`")
     if not (p / "rllib_checkpoint.json").is_file() or not (p / "class_and_ctor_args.pkl").is_file():
         raise UsageError(f"'{path}' is not an RLlib algorithm checkpoint (no rllib_checkpoint.json); pass a checkpoint_NNNNNN directory of a trial")
-    with open(p / "class_and_ctor_args.pkl", "rb") as f:
-        ctor = pickle.load(f)
+    try:
+        with open(p / "class_and_ctor_args.pkl", "rb") as f:
+            ctor = pickle.load(f)
+    except Exception as error:  # noqa: BLE001 - a damaged file, named in one line
+        raise UsageError(damaged_checkpoint_message(p) or f"'{path}' cannot be read ({error})") from None
     algo_cls = ctor["class"]
     if not isinstance(algo_cls, type) or not issubclass(algo_cls, tuple(ALGORITHMS.values())):
         raise UsageError(f"'{path}' holds a {getattr(algo_cls, '__name__', algo_cls)} checkpoint, not one of {', '.join(ALGORITHMS)}; pass a checkpoint written by rllib-moore")
@@ -75,7 +78,13 @@ def load_policy(path: str | Path) -> CheckpointPolicy:
     module_dir = Path(path).expanduser().resolve().joinpath(*MODULE_PATH)  # RLlib needs an absolute path
     if not module_dir.is_dir():
         raise UsageError(f"'{path}' has no module at {'/'.join(MODULE_PATH)}; pass a checkpoint written by rllib-moore")
-    module = RLModule.from_checkpoint(str(module_dir))
+    try:
+        module = RLModule.from_checkpoint(str(module_dir))
+    except Exception:
+        message = damaged_checkpoint_message(module_dir)
+        if message is None:
+            raise
+        raise UsageError(message) from None
     return CheckpointPolicy(module=module, config=config, path=Path(path))
 
 

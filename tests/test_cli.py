@@ -70,6 +70,31 @@ def test_evaluate_checkpoint(trained):
     assert set(results["per_task"]) == {"LavaGapS7", "RedBlueDoors-6x6", "MemoryS11"}
 
 
+@pytest.mark.parametrize("damaged", ["learner_group/learner/rl_module/default_policy/module_state.pkl", "class_and_ctor_args.pkl"])
+def test_evaluate_and_transfer_of_a_damaged_checkpoint_name_the_file_and_the_previous_checkpoint(trained, tmp_path, damaged):
+    """A checkpoint file cut in half (a full disk, a copy that stopped): one line naming it and the
+    trial's previous checkpoint, exit 2, for `rllib evaluate` and for transfer's loader; the
+    previous checkpoint still evaluates."""
+    from rllib_moore.modules.transfer import load_saved_module
+
+    trial = tmp_path / "trial"
+    previous, latest = trial / "checkpoint_000000", trial / "checkpoint_000001"
+    for copy in (previous, latest):
+        shutil.copytree(trained["checkpoint"], copy)
+    file = latest / damaged
+    file.write_bytes(file.read_bytes()[: file.stat().st_size // 2])
+    out = rllib("evaluate", str(latest), "--episodes", "1", cwd=tmp_path)
+    assert out.returncode == 2, out.stderr[-2000:]
+    (line,) = [line for line in out.stderr.splitlines() if line.startswith("rllib:")]  # no traceback
+    assert "Traceback" not in out.stderr and out.stderr.strip().endswith(line)
+    assert line.startswith(f"rllib: error: checkpoint file {file} is damaged (") and line.endswith(
+        f"use the trial's previous checkpoint, {previous}"), line
+    if damaged.startswith("learner_group"):
+        with pytest.raises(ValueError, match=f"transfer_from: checkpoint file {file} is damaged .*; use the trial's previous checkpoint"):
+            load_saved_module(latest)
+    assert rllib("evaluate", str(previous), "--episodes", "1", cwd=tmp_path).returncode == 0
+
+
 def test_existing_results_are_not_overwritten(trained):
     results = trained["work"] / "results"
     before = sorted(p.name for p in results.rglob("*"))

@@ -15,7 +15,7 @@ import numpy as np
 from rllib_moore.envs.task_sets import short_task_name
 from rllib_moore.errors import UsageError
 from rllib_moore.provenance import PROVENANCE_FILE
-from rllib_moore.trial_files import FINAL_EVALUATION_FILE
+from rllib_moore.trial_files import FINAL_EVALUATION_FILE, checkpoint_dir_of
 
 X_KEY = "num_env_steps_sampled_lifetime"
 # An evaluation's x: the env steps of the weights it evaluated (older runs lack it: X_KEY).
@@ -121,7 +121,8 @@ def transfer_source(source: str | dict) -> str:
 
 def trial_dir_of_checkpoint(path: Path) -> Path | None:
     """The trial directory of a path <trial>/checkpoint_N[/...] (its last checkpoint_N's parent), else None."""
-    return next((p.parent for p in (path, *path.parents) if p.name.startswith("checkpoint_")), None)
+    checkpoint = checkpoint_dir_of(path)
+    return None if checkpoint is None else checkpoint.parent
 
 
 def settings(config: dict) -> dict[str, str]:

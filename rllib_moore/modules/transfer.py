@@ -23,6 +23,7 @@ from ray.rllib.core.rl_module.rl_module import RLModule
 
 from rllib_moore.envs.multitask import OBS
 from rllib_moore.modules.methods import METHODS, network_config
+from rllib_moore.trial_files import damaged_checkpoint_message
 
 MODULE_PATH = ("learner_group", "learner", "rl_module", "default_policy")  # the RLModule in an algorithm checkpoint
 CTOR_FILE = "class_and_ctor_args.pkl"  # what RLlib writes beside every saved component
@@ -79,14 +80,25 @@ def saved_module_dir(checkpoint: str | Path) -> Path:
 
 
 def load_saved_module(checkpoint: str | Path) -> RLModule:
-    """The RLModule saved in an algorithm checkpoint (or in an RLModule directory), with its weights."""
-    return RLModule.from_checkpoint(str(saved_module_dir(checkpoint)))
+    """The RLModule saved in an algorithm checkpoint (or in an RLModule directory), with its weights;
+    ValueError (one line, the damaged file and the checkpoint to use) where a file does not read back."""
+    module_dir = saved_module_dir(checkpoint)
+    try:
+        return RLModule.from_checkpoint(str(module_dir))
+    except Exception:
+        message = damaged_checkpoint_message(module_dir)
+        if message is None:
+            raise
+        raise ValueError(f"transfer_from: {message}") from None
 
 
 def _saved_class(module_dir: Path) -> type | None:
     """The RLModule class saved in module_dir, or None where it saved something else."""
-    with open(module_dir / CTOR_FILE, "rb") as f:
-        cls = pickle.load(f).get("class")
+    try:
+        with open(module_dir / CTOR_FILE, "rb") as f:
+            cls = pickle.load(f).get("class")
+    except Exception as error:  # noqa: BLE001 - a damaged file, named in one line
+        raise ValueError(f"transfer_from: {damaged_checkpoint_message(module_dir) or error}") from None
     return cls if isinstance(cls, type) and issubclass(cls, RLModule) else None
 
 
