@@ -38,4 +38,5 @@ class Method:
     task_loss_maskout: bool = False  # MTSAC's learner masks out diverged tasks' losses and resets their weights (PaCo)
     size: Callable[[NetworkConfig], str] = num_experts_size  # what sets the network's size, e.g. 'K=5' or '2x2'
     rules: dict[str, Rule] = field(default_factory=dict)  # its own model_config settings (NetworkConfig fields) and their rules
+    defaults: dict[str, object] = field(default_factory=dict)  # NetworkConfig settings it defaults to otherwise (e.g. CARE's number of encoders)
     aliases: tuple[str, ...] = ()  # earlier names, still read with a deprecation line

@@ -34,7 +34,7 @@ def register_method(method: Method) -> None:
     """Adds a method (a plugin's or a test's); `model_config.method: method.name` then builds it."""
     if method.name in METHODS or method.name in aliases():
         raise SettingError(f"method '{method.name}' is already registered; pick another name")
-    unknown = set(method.rules) - {f.name for f in fields(NetworkConfig)}
+    unknown = {*method.rules, *method.defaults} - {f.name for f in fields(NetworkConfig)}
     if unknown:
         raise SettingError(f"method '{method.name}': settings {sorted(unknown)} are not NetworkConfig fields; "
                            f"add them to modules/config.py's NetworkConfig")
@@ -89,12 +89,13 @@ def check_model_config(model_config: dict, place: str = "model_config") -> Netwo
 def network_config(model_config: dict | None) -> NetworkConfig:
     """The network settings of an RLModule's model_config, checked; keys the algorithm itself adds
     (RLlib's `twin_q`, `vf_share_layers`, MTSAC's `initial_alpha`) are left to it. A one-expert
-    method's num_experts is 1, whatever the config says."""
+    method's num_experts is 1, whatever the config says; a setting the config leaves out takes its
+    method's own default (Method.defaults) where it has one."""
     known = {f.name for f in fields(NetworkConfig)}
     given = {k: v for k, v in dict(model_config or {}).items() if k in known}
     check_settings(given, model_config_rules(), "model_config")
     given.update({k: tuple(given[k]) for k in LIST_KEYS if isinstance(given.get(k), list)})
-    cfg = NetworkConfig(**given)
+    cfg = NetworkConfig(**{**method(given.get("method", NetworkConfig.method)).defaults, **given})
     if cfg.method in aliases():
         logger.warning("model_config.method '%s' is deprecated; use '%s' (the same network)", cfg.method, current_name(cfg.method))
     m = method(cfg.method)
