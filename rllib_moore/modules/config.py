@@ -29,7 +29,7 @@ class NetworkConfig:
     """What the YAML's `config.model_config` sets for the actor and the critic alike."""
 
     method: str = "moore"  # the network design: a method of the registry (modules/methods.py, `rllib list`)
-    num_experts: int = 2  # 1 for a one-expert method, whatever the YAML says (modules/methods.py's network_config)
+    num_experts: int = 2  # 1 for a one-expert method, whatever the YAML says; a method may default to another (its Method's `defaults`)
     heads: str = "multi"  # "multi": one output function per task; "single": one shared, the one-hot task id appended
     expert_hidden: tuple[int, ...] = MLP_HIDDEN  # the MLP experts' hidden layers (vector inputs; the last is d)
     head_hidden: int | tuple[int, ...] | None = 128  # hidden units of each output function (a list: several layers); None: linear head
@@ -48,7 +48,10 @@ class NetworkConfig:
     routing_hidden: tuple[int, ...] = (256, 256)  # the routing network's MLP on f(s) * h(c)
     embedding_hidden: tuple[int, ...] = (400, 400)  # f(s) of a vector state (the last is the embedding size; images: the CNN's)
     num_parameter_sets: int = 5  # PaCo's K shared parameter vectors (modules/paco.py; the JAX reference's MT10: 5)
-    task_embedding_dim: int = 50  # CARE's and FiLM's task context size e (CARE's code: 50; modules/task_context.py)
+    # CARE and FiLM (modules/care.py, film.py): the reference's MT10 network (docs/methods.md)
+    task_embedding_dim: int = 50  # CARE's and FiLM's task context size e, also their state encoders' output size (the reference: 50)
+    encoder_hidden: tuple[int, ...] = (50, 50)  # CARE's and FiLM's small MLPs' hidden layers: state encoders, context, attention, FiLM generator
+    trunk_hidden: tuple[int, ...] = (400, 400, 400)  # CARE's and FiLM's shared trunk on [encoding, context] (ReLU after each layer) before the head; []: none
     task_embeddings_file: str | None = None  # CARE / FiLM: a .npy or .json [num_tasks, e_file] of fixed task embeddings (frozen)
 
 

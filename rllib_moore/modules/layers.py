@@ -30,6 +30,12 @@ def relu_mlp(dims: tuple[int, ...]) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+def relu_layers(in_dim: int, hidden: tuple[int, ...]) -> nn.Sequential:
+    """Linear layers of widths in_dim -> *hidden, each followed by a ReLU (no layers without hidden)."""
+    dims = (in_dim, *hidden)
+    return nn.Sequential(*(m for d_in, d_out in zip(dims, dims[1:]) for m in (nn.Linear(d_in, d_out), nn.ReLU())))
+
+
 class CNNEmbedding(nn.Module):
     """f(s) of an image: the paper's MiniGrid CNN (one expert), flattened: [B, C, H, W] -> [B, 1024]."""
 

@@ -27,7 +27,7 @@ from rllib_moore.rules import Rule, SettingError, check_settings, choice, unknow
 logger = logging.getLogger(__name__)
 
 METHODS: dict[str, Method] = {m.name: m for m in (MOORE, MOE, SINGLE_EXPERT, CARE, FILM, SOFT_MODULES, PACO)}
-LIST_KEYS = ("expert_hidden", "head_hidden", "routing_hidden", "embedding_hidden")  # YAML lists -> tuples
+LIST_KEYS = ("expert_hidden", "head_hidden", "routing_hidden", "embedding_hidden", "encoder_hidden", "trunk_hidden")  # YAML lists -> tuples
 
 
 def register_method(method: Method) -> None:

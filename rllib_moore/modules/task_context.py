@@ -1,4 +1,5 @@
-"""The task context of CARE and FiLM: each task's embedding z_c, learned from the task id or read from a file."""
+"""What CARE and FiLM share: each task's embedding (learned from the task id or read from a file),
+their settings, and the trunk on [encoding, context] before the head."""
 
 from __future__ import annotations
 
@@ -10,10 +11,15 @@ import torch
 from torch import nn
 
 from rllib_moore.modules.config import NetworkConfig
-from rllib_moore.rules import NONE, STRING, Rule, SettingError, integer
+from rllib_moore.modules.heads import build_head
+from rllib_moore.modules.layers import relu_layers
+from rllib_moore.rules import NONE, STRING, Rule, SettingError, integer, list_of
 
-# The settings of the task context, CARE's and FiLM's own (NetworkConfig's task_embedding_dim, task_embeddings_file).
-TASK_CONTEXT_RULES: dict[str, Rule] = {"task_embedding_dim": integer(1), "task_embeddings_file": STRING | NONE}
+WIDTHS = Rule("a list of integers >= 1 (one per hidden layer; [] for none)", list_of(integer(1), non_empty=False).test)
+# CARE's and FiLM's own settings (NetworkConfig's task_embedding_dim, task_embeddings_file, encoder_hidden, trunk_hidden).
+TASK_CONTEXT_RULES: dict[str, Rule] = {
+    "task_embedding_dim": integer(1), "task_embeddings_file": STRING | NONE, "encoder_hidden": WIDTHS, "trunk_hidden": WIDTHS,
+}
 
 
 def load_task_embeddings(path: str, num_tasks: int) -> torch.Tensor:
@@ -60,3 +66,10 @@ def check_no_task_id_input(cfg: NetworkConfig) -> None:
             f"model_config.task_id_in_input: true is not used by method '{cfg.method}' (its task context "
             f"z_c carries the task); remove it or set it to false"
         )
+
+
+
+def trunk_and_head(num_tasks: int, in_dim: int, out_dim: int, cfg: NetworkConfig) -> tuple[nn.Sequential, nn.Module]:
+    """The trunk on [encoding, context] [B, in_dim] (the ReLU layers of trunk_hidden) and the output functions of build_head on it."""
+    trunk = relu_layers(in_dim, cfg.trunk_hidden)
+    return trunk, build_head(num_tasks, cfg.trunk_hidden[-1] if cfg.trunk_hidden else in_dim, out_dim, cfg)

@@ -4,8 +4,8 @@ What each method shares across tasks (copied from the saved module into the acto
 requires_grad=False, so the optimisers leave it out) and what is task-specific (the new module's
 own, freshly initialised for its tasks) is each Method's `shared` (modules/method.py):
 - moore, moe, single_expert: the experts; new task encoder and heads (the paper's Transfer-MOORE / -MOE);
-- care: the k encoders; new task context, attention and heads;
-- film: the trunk (the modulated layers); new task context, FiLM generators and heads;
+- care: the k encoders; new task context, context and attention MLPs, trunk and heads;
+- film: the encoder (the modulated layers); new task context, FiLM generator, trunk and heads;
 - soft_modules: the base network (the state embedding f(s) and the module layers); new routing
   network (its task embedding h(c) included) and heads;
 - paco: the parameter sets Phi; new composition weights w_c (PaCo's own way to add tasks).
