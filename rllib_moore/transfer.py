@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 
 from rllib_moore.modules.config import NetworkConfig
-from rllib_moore.modules.methods import current_name
+from rllib_moore.modules.methods import current_name, default_settings
 
 
 def find_base_checkpoint(experiment_dir: str, config: dict) -> str:
@@ -31,6 +31,7 @@ def find_base_checkpoint(experiment_dir: str, config: dict) -> str:
 
 def _identity(config: dict) -> tuple:
     """What a transfer run shares with its base run: seed, method, num_experts, heads."""
-    model, default = config.get("model_config") or {}, NetworkConfig()
-    return (config.get("seed"), current_name(model.get("method", default.method)), model.get("num_experts", default.num_experts),
-            model.get("heads", default.heads))
+    model = config.get("model_config") or {}
+    default = default_settings(model.get("method", NetworkConfig.method))
+    return (config.get("seed"), current_name(model.get("method", default["method"])), model.get("num_experts", default["num_experts"]),
+            model.get("heads", default["heads"]))

@@ -128,10 +128,9 @@ def trial_dir_of_checkpoint(path: Path) -> Path | None:
 def settings(config: dict) -> dict[str, str]:
     """{'a/b': JSON of its value} of a trial's config, model_config keys it leaves out at their
     defaults, and IGNORED for num_experts of a one-expert method (its network has one expert)."""
-    from rllib_moore.modules.config import NetworkConfig
-    from rllib_moore.modules.methods import METHODS
+    from rllib_moore.modules.methods import METHODS, default_settings
 
-    defaults = {f.name: getattr(NetworkConfig, f.name) for f in fields(NetworkConfig)}
+    defaults = default_settings(method_of(config))
     full = {**config, "model_config": {**defaults, **(config.get("model_config") or {})}}
 
     def flat(value, prefix: str) -> dict[str, str]:

@@ -49,6 +49,13 @@ def method(name: str) -> Method:
     return METHODS[name]
 
 
+def default_settings(name: str) -> dict:
+    """{setting: default} of a model_config with method `name` (NetworkConfig's, then the method's
+    own, e.g. CARE's k); NetworkConfig's alone for a name not registered (an old run's)."""
+    own = METHODS[current_name(name)].defaults if current_name(name) in METHODS else {}
+    return {**{f.name: getattr(NetworkConfig, f.name) for f in fields(NetworkConfig)}, **own}
+
+
 def registered_methods() -> tuple[str, ...]:
     """Every method `model_config.method` accepts (at check time: a plugin's register_method counts)."""
     return tuple(METHODS)
