@@ -95,6 +95,30 @@ def test_evaluate_and_transfer_of_a_damaged_checkpoint_name_the_file_and_the_pre
     assert rllib("evaluate", str(previous), "--episodes", "1", cwd=tmp_path).returncode == 0
 
 
+@pytest.fixture
+def read_only_dir(tmp_path):
+    """A real read-only file system (a tmpfs mounted ro): root may write anywhere else."""
+    import subprocess
+
+    mount = tmp_path / "ro"
+    mount.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=1m", "tmpfs", str(mount)], capture_output=True).returncode:
+        pytest.skip("needs to mount a tmpfs (root in a container that allows it)")
+    try:
+        yield mount
+    finally:
+        subprocess.run(["umount", str(mount)], check=True)
+
+
+def test_a_read_only_storage_path_is_refused_before_ray_starts(read_only_dir, tmp_path):
+    out = rllib("train", "file", str(MT3), "--local-mode", "--storage-path", str(read_only_dir / "results"), cwd=tmp_path, timeout=60)
+    assert out.returncode == 2, out.stderr[-2000:]
+    (line,) = out.stderr.strip().splitlines()
+    assert line == (f"rllib: error: cannot write in {read_only_dir / 'results' / 'minigrid-mt3-moore'} (Read-only file system); "
+                    f"pass a --storage-path you can write to"), line
+    assert "Started a local Ray instance" not in out.stdout + out.stderr
+
+
 def test_existing_results_are_not_overwritten(trained):
     results = trained["work"] / "results"
     before = sorted(p.name for p in results.rglob("*"))
