@@ -36,7 +36,8 @@ class PerTaskMetricsCallback(RLlibCallback):
     def on_algorithm_init(self, *, algorithm, metrics_logger=None, **kwargs) -> None:
         """In a Tune trial, records the package versions, the git commit and the precision the
         learners resolved (learner_precision auto: bf16 or fp32 by their hardware) in the trial directory."""
-        storage = getattr(algorithm, "_storage", None)  # Tune's StorageContext; None outside Tune
+        # Tune's private StorageContext of the trial (no public accessor on a Trainable); None outside Tune.
+        storage = getattr(algorithm, "_storage", None)
         if storage is not None:
             ran = {r.get() for r in algorithm.learner_group.foreach_learner(lambda learner: learner.precision)}
             record_provenance(storage.storage_filesystem, storage.trial_fs_path,

@@ -16,7 +16,7 @@ from typing import Any, Mapping
 from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
 from ray.rllib.algorithms.ppo import PPOConfig
 from ray.rllib.algorithms.sac import SACConfig
-from ray._common.deprecation import DEPRECATED_VALUE
+from ray._common.deprecation import DEPRECATED_VALUE  # RLlib's own unset marker; no public module exports it
 
 from rllib_moore.algorithms.paco_maskout import RESET_METHODS
 from rllib_moore.envs.multitask import check_env_config, env_config_rules, task_set_of
@@ -139,7 +139,8 @@ def check_config_dict(config: AlgorithmConfig, values: Mapping[str, Any], place:
             continue
         if key.startswith("_") or key == "__trial_info__":
             continue  # a Tune param_space from config.to_dict(): RLlib's private state
-        attr = config._translate_special_keys(key, warn_deprecated=False)  # 'lambda' -> 'lambda_'
+        # AlgorithmConfig's private key translation (no public one): 'lambda' -> 'lambda_'.
+        attr = config._translate_special_keys(key, warn_deprecated=False)
         if not hasattr(config, attr):
             public = sorted(k for k in vars(config) if not k.startswith("_")) + ["model_config"]
             close = difflib.get_close_matches(key, public, n=1, cutoff=0.6)
@@ -172,6 +173,7 @@ def check_config(config: AlgorithmConfig) -> None:
     rules, _ = rules_of(config)
     for key, rule in rules.items():
         check_value(f"config.{key}", getattr(config, key), rule)
+    # The user's model_config: the public config.model_config adds the algorithm's auto-included keys.
     network = check_model_config(dict(config._model_config or {}))
     if getattr(config, "cosine_loss_coeff", 0) and not METHODS[network.method].expert_outputs:
         with_experts = ", ".join(m.name for m in METHODS.values() if m.expert_outputs)

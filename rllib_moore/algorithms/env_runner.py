@@ -77,6 +77,9 @@ def single_threaded():
 class MultiTaskEnvRunner(SingleAgentEnvRunner):
     """Samples `num_timesteps` from the pinned sub-envs with one batched forward per step."""
 
+    # SingleAgentEnvRunner's private sampling hook and state (_ongoing_episodes, _needs_initial_reset, _new_episode,
+    # _make_on_episode_callback, the metrics lists, _seed, _device, _weights_seq_no): the lean loop replaces _sample
+    # and keeps RLlib's own episode bookkeeping, which no public API exposes (tests/test_rllib_private_api.py).
     @override(SingleAgentEnvRunner)
     def _sample(self, *, num_timesteps=None, num_episodes=None, explore: bool, random_actions=False, force_reset=False):
         if num_timesteps is None or random_actions or not explore or self.module is None:
@@ -101,7 +104,7 @@ class MultiTaskEnvRunner(SingleAgentEnvRunner):
     def get_state(self, components=None, *, not_components=None, **kwargs) -> dict:
         """RLlib's env runner state plus what sampling continues from (SAMPLING_STATE)."""
         state = super().get_state(components, not_components=not_components, **kwargs)
-        if self._check_component(SAMPLING_STATE, components, not_components):
+        if self._check_component(SAMPLING_STATE, components, not_components):  # Checkpointable's private filter
             state[SAMPLING_STATE] = self._sampling_state()
         return state
 

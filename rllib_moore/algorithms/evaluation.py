@@ -47,6 +47,7 @@ class EvaluatedWeightsSteps:
 
     parallel_evaluation_weights_env_steps: int | None = None
 
+    # Algorithm's private step for parallel evaluation: the only place that sees it start (no public hook).
     def _run_one_training_iteration_and_evaluation_in_parallel(self):
         self.parallel_evaluation_weights_env_steps = sampled_env_steps(self)
         try:
@@ -177,7 +178,7 @@ class MetaWorldProtocolAgent:
         batch = {Columns.OBS: {OBS: torch.as_tensor(observations, dtype=torch.float32, device=self.device),
                                TASK_ID: self.task_ids.to(self.device)}}
         with torch.no_grad():
-            dist_inputs = self.module._forward_inference(batch)[Columns.ACTION_DIST_INPUTS]
+            dist_inputs = self.module.forward_inference(batch)[Columns.ACTION_DIST_INPUTS]
         self.steps += len(observations)
         return torch.tanh(dist_inputs.chunk(2, dim=-1)[0]).cpu().numpy()
 

@@ -29,7 +29,7 @@ class NonFiniteUpdateGuard:
             norms.append(torch.nn.utils.get_total_norm(list(grads.values())))  # inf/NaN if any entry is
         nonfinite = ~torch.isfinite(torch.stack(norms)).all()  # [] bool, on the device
         found_inf = nonfinite.float()
-        for optim in self._optimizer_parameters:
+        for optim in self._optimizer_parameters:  # Learner's private optimiser list (no public one of all)
             optim.found_inf = found_inf  # fused Adam skips the step (weights, moments and count)
         if not hasattr(self, "_nonfinite_run"):
             self._nonfinite_run = self._longest_nonfinite_run = torch.zeros((), dtype=torch.long, device=nonfinite.device)
@@ -38,6 +38,7 @@ class NonFiniteUpdateGuard:
         self.metrics.log_value((ALL_MODULES, NUM_NONFINITE_UPDATES), found_inf, reduce="lifetime_sum")
         return grads
 
+    # Learner's private hook of set_state for the optimisers (no public one).
     def _set_optimizer_state(self, state: dict) -> None:
         """Restores the optimisers as fused Adam, whatever the checkpoint says.
 

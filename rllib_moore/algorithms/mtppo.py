@@ -269,7 +269,7 @@ class MTPPOTorchLearner(LearnerProcessRNG, MixedPrecisionLearner, NonFiniteUpdat
         super().build()
         if self.config.learner_num_threads:
             torch.set_num_threads(self.config.learner_num_threads)
-        if self._learner_connector is not None:
+        if self._learner_connector is not None:  # Learner's private pipeline (no public accessor)
             self._learner_connector.remove("GeneralAdvantageEstimation")
             self._learner_connector.append(TaskNormalizedGAE(gamma=self.config.gamma, lambda_=self.config.lambda_))
         # PCGrad: each module's per-task losses of the current minibatch, and the projection order's RNG.
@@ -282,7 +282,7 @@ class MTPPOTorchLearner(LearnerProcessRNG, MixedPrecisionLearner, NonFiniteUpdat
         self._critic_rows_left: dict[str, int] = {}
         broadcast_from_first_learner([p for m in self.module.values() for p in m.parameters()])  # replicas start equal
 
-    @override(PPOTorchLearner)
+    @override(PPOTorchLearner)  # TorchLearner's private build step: the only way to skip DDP's wrapper
     def _make_modules_ddp_if_necessary(self) -> None:
         """No DDP wrapper: compute_gradients averages the gradients over the learners."""
 
@@ -290,6 +290,7 @@ class MTPPOTorchLearner(LearnerProcessRNG, MixedPrecisionLearner, NonFiniteUpdat
     def get_state(self, components=None, *, not_components=None, **kwargs) -> dict:
         """RLlib's learner state plus PCGrad's RNG, so a restored run draws the same projection orders."""
         state = super().get_state(components, not_components=not_components, **kwargs)
+        # Checkpointable's private component filter, as RLlib's own get_state uses it (no public one).
         if self._check_component(PCGRAD_RNG, components, not_components):
             state[PCGRAD_RNG] = self._pcgrad_generator.get_state()
         return state
@@ -302,7 +303,7 @@ class MTPPOTorchLearner(LearnerProcessRNG, MixedPrecisionLearner, NonFiniteUpdat
 
     @override(PPOTorchLearner)
     def configure_optimizers_for_module(self, module_id, config=None) -> None:
-        module = self._module[module_id]
+        module = self.module[module_id]
         for name, net, lr in (("actor", module.actor, config.lr), ("critic", module.critic, config.critic_lr)):
             params = [p for p in net.parameters() if p.requires_grad]
             if params:  # fused Adam: the non-finite guard skips steps through its found_inf
@@ -311,18 +312,19 @@ class MTPPOTorchLearner(LearnerProcessRNG, MixedPrecisionLearner, NonFiniteUpdat
                     params=params, lr_or_lr_schedule=lr,
                 )
 
+    @override(PPOTorchLearner)  # Learner's private step: the one place that sees the whole train batch
     def _make_batch_if_necessary(self, training_data):
         batch = super()._make_batch_if_necessary(training_data)
         # critic_full_batch false: the critic trains on the minibatches of its critic_num_epochs
         # epochs (of the largest shard, so that all learners train the critic on the same minibatches).
         epochs = 0 if self.config.critic_full_batch else self.config.critic_num_epochs
         self._critic_rows_left = {
-            mid: epochs * int(max_over_learners(torch.tensor(len(b), device=self._device))) if epochs else 0
+            mid: epochs * int(max_over_learners(torch.tensor(len(b), device=self.device))) if epochs else 0
             for mid, b in batch.policy_batches.items()
         }
         return batch
 
-    @override(PPOTorchLearner)
+    @override(PPOTorchLearner)  # Learner's private step: the one place the update's minibatches are made
     def _create_iterator_if_necessary(self, *, training_data, **kwargs):
         """The update's minibatches; with critic_full_batch, led by the critic's full-batch steps."""
         if not self.config.critic_full_batch:
@@ -334,7 +336,8 @@ class MTPPOTorchLearner(LearnerProcessRNG, MixedPrecisionLearner, NonFiniteUpdat
         minibatches = super()._create_iterator_if_necessary(training_data=training_data, **kwargs)
         if minibatches is None:  # the learners skip this update
             return None
-        # RLlib's minibatch iterators (cyclic, or one minibatch) hold the whole batch as _batch.
+        # RLlib's minibatch iterators (cyclic, or one minibatch) hold the whole batch as the private _batch
+        # (no public accessor).
         return self._critic_steps_then(minibatches._batch.policy_batches, minibatches)
 
     def _critic_steps_then(self, batch: dict[str, SampleBatch], minibatches: Iterable) -> Iterator:
@@ -350,7 +353,7 @@ class MTPPOTorchLearner(LearnerProcessRNG, MixedPrecisionLearner, NonFiniteUpdat
     def _critic_full_batch_step(self, batch: dict[str, SampleBatch]) -> None:
         """One optimiser step of every module's critic on the gradient of its loss over the whole
         batch, all learners' rows (the authors' full-batch fit), guarded as every step is."""
-        for optim in self._optimizer_parameters:
+        for optim in self._optimizer_parameters:  # Learner's private {optimiser: param refs} (no public map)
             optim.zero_grad(set_to_none=True)
         losses, grads = {}, {}
         for module_id, module_batch in batch.items():
@@ -371,8 +374,8 @@ class MTPPOTorchLearner(LearnerProcessRNG, MixedPrecisionLearner, NonFiniteUpdat
         refs = [ref for name, optim in self.get_optimizers_for_module(module_id) if name == "critic"
                 for ref in self._optimizer_parameters[optim]]
         if not refs:  # a critic with nothing to train
-            return torch.zeros((), device=self._device), {}
-        params = [self._params[ref] for ref in refs]
+            return torch.zeros((), device=self.device), {}
+        params = [self._params[ref] for ref in refs]  # Learner's private {ref: param} (no public inverse of get_param_ref)
         mask = batch.get(Columns.LOSS_MASK)
         mask = torch.ones_like(batch[Columns.REWARDS], dtype=torch.bool) if mask is None else mask.bool()  # [N]
         # Each group's loss (a task's with PCGrad, else the batch's) is the mean over all learners'

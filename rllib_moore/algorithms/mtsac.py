@@ -105,7 +105,7 @@ class MTSACConfig(MultiTaskConfigMixin, SACConfig):
         return MTSACTorchLearner
 
     @property
-    @override(SACConfig)
+    @override(SACConfig)  # RLlib's private hook for an algorithm's model_config defaults (no public one)
     def _model_config_auto_includes(self) -> dict:
         """RLlib's auto-included settings, and initial_alpha: the module sets log_alpha from it."""
         return super()._model_config_auto_includes | {INITIAL_ALPHA: self.initial_alpha}
@@ -177,7 +177,7 @@ class MTSACTorchLearner(LearnerProcessRNG, MixedPrecisionLearner, NonFiniteUpdat
 
     @override(TorchLearner)
     def configure_optimizers_for_module(self, module_id, config=None) -> None:
-        module = self._module[module_id]
+        module = self.module[module_id]
         groups = (
             ("actor", list(module.actor.parameters()), config.actor_lr),
             ("critic", [*module.critic.parameters(), *module.critic_twin.parameters()], config.critic_lr),

@@ -20,23 +20,23 @@ class MixedPrecisionLearner:
     def build(self) -> None:
         super().build()
         # auto becomes bf16 or fp32 here, once, by this learner's device (modules/precision.py).
-        self.precision = resolve_precision(self.config.learner_precision, self._device.type)
+        self.precision = resolve_precision(self.config.learner_precision, self.device.type)
 
     def forward_precision(self) -> contextlib.AbstractContextManager:
         """The context of this learner's network forward passes (autocast bf16, or none for fp32)."""
-        return forward_precision(self.precision, self._device.type)
+        return forward_precision(self.precision, self.device.type)
 
-    @override(TorchLearner)
+    @override(TorchLearner)  # TorchLearner's private update body: the one place around forward_train and the losses
     def _uncompiled_update(self, batch, **kwargs):
         with self.forward_precision():  # RLlib's update: forward_train, losses, gradients, the step
             return super()._uncompiled_update(batch, **kwargs)
 
     @override(TorchLearner)
     def compute_losses(self, *, fwd_out, batch, **kwargs):
-        with full_precision(self._device.type):
+        with full_precision(self.device.type):
             return super().compute_losses(fwd_out=fwd_out, batch=batch, **kwargs)
 
     @override(TorchLearner)
     def compute_gradients(self, loss_per_module, **kwargs):
-        with full_precision(self._device.type):
+        with full_precision(self.device.type):
             return super().compute_gradients(loss_per_module, **kwargs)

@@ -126,6 +126,7 @@ class LearnerProcessRNG:
     def get_state(self, components=None, *, not_components=None, **kwargs) -> dict:
         """RLlib's learner state plus, in a learner process of its own, that process's generators."""
         state = super().get_state(components, not_components=not_components, **kwargs)
+        # Checkpointable's private component filter, as RLlib's own get_state uses it (no public one).
         if self.config.num_learners > 0 and self._check_component(PROCESS_RNG, components, not_components):
             state[PROCESS_RNG] = process_rng_state()
         return state
@@ -146,7 +147,7 @@ class ResumableRun:
         """RLlib's algorithm state plus this process's generators and the remote env runners'
         sampling states, training's and evaluation's (RLlib saves the local env runner's only)."""
         state = super().get_state(components, not_components=not_components, **kwargs)
-        if self._check_component(PROCESS_RNG, components, not_components):
+        if self._check_component(PROCESS_RNG, components, not_components):  # Checkpointable's private filter
             state[PROCESS_RNG] = process_rng_state()
         for key, group in self._remote_groups().items():
             if self._check_component(key, components, not_components):

@@ -28,6 +28,8 @@ def exploration_dist_inputs(module, observations: list[dict], device: torch.devi
     if forward is not None:
         return torch.from_numpy(forward(obs, task_id))
     batch = {Columns.OBS: {OBS: torch.as_tensor(obs, device=device), TASK_ID: torch.as_tensor(task_id, device=device)}}
+    # RLModule's private hook: the public forward_exploration() would add a module.eval()/train() per env
+    # step (no layer here depends on the mode: the same outputs, only slower).
     return module._forward_exploration(batch)[Columns.ACTION_DIST_INPUTS]
 
 

@@ -17,7 +17,10 @@ from rllib_moore.modules.experts import build_experts as experts_of_shape
 from rllib_moore.modules.config import NetworkSpec
 from rllib_moore.modules.methods import build_method, network_config
 from rllib_moore.modules.numpy_network import NumpyNetwork
+from rllib_moore.modules.rllib_warnings import quiet_rl_module_config_deprecation
 from rllib_moore.modules.transfer import load_frozen_experts
+
+quiet_rl_module_config_deprecation()  # before RLlib builds this module (rllib_warnings.py says why)
 
 
 def build_experts(obs_space: gym.spaces.Box, k: int) -> torch.nn.Module:
@@ -39,6 +42,7 @@ class MoorePPOTorchRLModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
             if cfg.transfer_from:  # env runners get the frozen experts with the weights they sync
                 load_frozen_experts(self, cfg.transfer_from)
 
+    # RLModule's documented override point of the new API stack: its public forward_* methods call it.
     def _forward(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
         obs = batch[Columns.OBS]
         return {Columns.ACTION_DIST_INPUTS: self.actor(obs[OBS], obs[TASK_ID].long())}

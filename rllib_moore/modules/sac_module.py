@@ -23,6 +23,9 @@ from rllib_moore.envs.multitask import OBS, TASK_ID, check_multitask_space
 from rllib_moore.modules.action_sampling import squashed_gaussian
 from rllib_moore.modules.config import NetworkConfig, NetworkSpec
 from rllib_moore.modules.methods import build_method, network_config
+from rllib_moore.modules.rllib_warnings import quiet_rl_module_config_deprecation
+
+quiet_rl_module_config_deprecation()  # before RLlib builds this module (rllib_warnings.py says why)
 
 LOG_STD_MIN, LOG_STD_MAX = -10.0, 2.0
 # The MetaWorld networks (docs/authors_settings.md, Meta-World: MTSAC settings): Linear(400 -> 2|A|) heads,
@@ -67,6 +70,7 @@ class MooreSACTorchRLModule(TorchRLModule, QNetAPI, TargetNetworkAPI, InferenceO
         mean, log_std = self.actor(obs, task_id).chunk(2, dim=-1)
         return torch.cat([mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)], dim=-1)
 
+    # RLModule's documented override point of the new API stack: its public forward_* methods call it.
     def _forward(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
         obs = batch[Columns.OBS]
         return {Columns.ACTION_DIST_INPUTS: self.actor_outputs(obs[OBS], obs[TASK_ID].long())}
@@ -82,6 +86,7 @@ class MooreSACTorchRLModule(TorchRLModule, QNetAPI, TargetNetworkAPI, InferenceO
 
     # -- training -----------------------------------------------------------------------------
 
+    # RLModule's documented override point of forward_train (the learner's forward).
     def _forward_train(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
         """Every network output of one SAC update; the batch holds flat columns (see replay.py)."""
         obs, task, action = batch[Columns.OBS], batch[TASK_ID].long(), batch[Columns.ACTIONS]
