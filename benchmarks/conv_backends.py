@@ -1,7 +1,7 @@
 """The MiniGrid experts' forward (k = 2 and 4, no gradient) with oneDNN's and PyTorch's own CPU
 convolution, at the env runners' and the learner's batch sizes, inside a Ray worker (where env
 runners run, one torch thread). Writes JSON with the median times; ConvExperts picks the
-faster backend by batch size (FastPaths.native_conv_max_rows, rllib_moore/modules/fast_paths.py).
+faster backend by batch size (FastPaths.native_conv_max_rows, rllib_moore/modules/fast/network.py).
 
     python benchmarks/conv_backends.py --out benchmarks/results/conv_backends.json
 """
@@ -21,7 +21,8 @@ def measure(repeats: int, num_experts: int) -> dict:
     """{batch: {backend: median microseconds}} of ConvExperts(k).net, measured in this process."""
     import torch
 
-    from rllib_moore.modules.experts import ConvExperts, _native_convolution
+    from rllib_moore.modules.experts import ConvExperts
+    from rllib_moore.modules.fast.conv import _native_convolution
 
     torch.manual_seed(0)
     net = ConvExperts(num_experts, (3, 7, 7)).net  # the layers alone, without ConvExperts' backend choice
@@ -50,7 +51,7 @@ def main() -> None:
     import ray
     import torch
 
-    from rllib_moore.modules.fast_paths import FastPaths
+    from rllib_moore.modules.fast.network import FastPaths
 
     ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     remote = ray.remote(num_cpus=1)(measure)

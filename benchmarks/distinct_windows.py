@@ -3,7 +3,7 @@
 The views come from random-action rollouts of the MT3 tasks (resets included). For each batch
 size: the fraction of distinct windows, and the median ms of the forward (no grad) and of the
 forward + backward, dense and on windows interleaved in one process, with the learner's 2 torch
-threads. These set FastPaths.distinct_windows_min_rows (rllib_moore/modules/fast_path_settings.py).
+threads. These set FastPaths.distinct_windows_min_rows (rllib_moore/modules/fast/settings.py).
 
     python benchmarks/distinct_windows.py --out benchmarks/results/distinct_windows.json
 """
@@ -19,8 +19,9 @@ import numpy as np
 import torch
 
 from rllib_moore.envs import get_task_set
-from rllib_moore.modules.experts import ConvExperts, distinct_windows
-from rllib_moore.modules.fast_paths import ConvPaths, FastPaths
+from rllib_moore.modules.experts import ConvExperts
+from rllib_moore.modules.fast.conv import distinct_windows
+from rllib_moore.modules.fast.network import ConvPaths, FastPaths
 from rllib_moore.provenance import provenance
 from timing import median_time
 

@@ -1,7 +1,7 @@
 """Multi-head output functions: MultiHead's two forms, grouped by task and every head on every
 sample (batched matmuls over the stacked weights). Writes JSON with the median forward (no
 autograd) and forward+backward times, which set FastPaths.all_heads_max_rows_x_heads
-(rllib_moore/modules/fast_paths.py). MultiHead.forward is the every-head form.
+(rllib_moore/modules/fast/network.py). MultiHead.forward is the every-head form.
 
     python benchmarks/heads.py --out benchmarks/results/heads.json
 """
@@ -9,11 +9,13 @@ autograd) and forward+backward times, which set FastPaths.all_heads_max_rows_x_h
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 
 import torch
 
-from rllib_moore.modules.fast_paths import FastPaths
+from rllib_moore.modules.fast.heads import forward_grouped
+from rllib_moore.modules.fast.network import FastPaths
 from rllib_moore.modules.heads import MultiHead
 from rllib_moore.provenance import provenance
 from timing import median_time
@@ -35,11 +37,11 @@ def main() -> None:
         for batch in (3, 7, 16, 48, 768):
             v = torch.randn(batch, 1024)
             task_id = torch.arange(batch) % num_tasks  # one row per task and vector step, as the env runners sample
-            assert torch.allclose(head.forward_grouped(v, task_id), head(v, task_id), atol=1e-5)
+            assert torch.allclose(forward_grouped(head, v, task_id), head(v, task_id), atol=1e-5)
             repeats = 30 if batch == 768 else 300
             row = {"num_tasks": num_tasks, "batch": batch}
             for name in ("forward_grouped", "forward_all_heads"):
-                fn = head.forward_grouped if name == "forward_grouped" else head.forward
+                fn = functools.partial(forward_grouped, head) if name == "forward_grouped" else head.forward
                 with torch.no_grad():
                     row[f"{name}_ms"] = median_ms(lambda: fn(v, task_id), repeats)
                 row[f"{name}_with_backward_ms"] = median_ms(lambda: fn(v, task_id).sum().backward(), repeats)

@@ -1,4 +1,4 @@
-"""The fused expert mix (rllib_moore/modules/mixing.py) against the eager one, and writes JSON.
+"""The fused expert mix (rllib_moore/modules/fast/mixing.py) against the eager one, and writes JSON.
 
     python benchmarks/mixing.py --out benchmarks/results/mixing.json
 
@@ -6,7 +6,7 @@
    minibatches, the MT10 MTSAC batch), eager and compiled in alternation: medians.
 2. One MT3 MTPPO learner update (8 epochs over one 6000-row batch, the tuned example's network
    and learner_num_threads 2), on the same sampled episodes, eager and compiled in alternation.
-Also the one-off compile time of each. Eager here = mixing.mix_experts, compiled = mixing.CompiledMix
+Also the one-off compile time of each. Eager here = mixing.mix_experts, compiled = CompiledMix (rllib_moore/modules/fast/mixing.py)
 (in the learner: its networks' CompiledMix with min_rows above every batch for eager).
 """
 
@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from rllib_moore.modules import FastPaths, mixing
+from rllib_moore.modules.fast.mixing import CompiledMix
 from rllib_moore.provenance import provenance
 from timing import timed
 
@@ -39,7 +40,7 @@ def kernel_times(rows: int, k: int, d: int, rounds: int, reps: int) -> dict:
     w = torch.randn(rows, k)
     grad = torch.randn(rows, d)
 
-    mixes = {"eager": mixing.mix_experts, "compiled": mixing.CompiledMix(COMPILED_MIN_ROWS)}
+    mixes = {"eager": mixing.mix_experts, "compiled": CompiledMix(COMPILED_MIN_ROWS)}
 
     def step(name):
         mixes[name](u, w, True).backward(grad)

@@ -1,8 +1,8 @@
-"""The env runners' forward in numpy (rllib_moore/modules/numpy_network.py) against torch's.
+"""The env runners' forward in numpy (rllib_moore/modules/fast/numpy_network.py) against torch's.
 
 1. The actor's forward (no autograd, one thread) at the batch sizes of sampling (one row per
    task) and of the evaluation (up to 16 rows per task), MT3 (k = 2) and MT7 (k = 4), the two
-   forms interleaved; these set FastPaths.numpy_max_rows (rllib_moore/modules/fast_path_settings.py).
+   forms interleaved; these set FastPaths.numpy_max_rows (rllib_moore/modules/fast/settings.py).
 2. What a weight sync costs the numpy actor: a new snapshot and its probe against the torch forward.
 3. An MT3 env runner sampling 2000 vector steps (the tuned example's batch), numpy_inference
    on and off in alternation, in one process.
@@ -24,8 +24,8 @@ from threadpoolctl import threadpool_limits
 
 from rllib_moore.modules.experts import ConvExperts
 from rllib_moore.modules.config import NetworkConfig
-from rllib_moore.modules.fast_paths import FastPaths, build_network
-from rllib_moore.modules.numpy_network import NumpyNetwork
+from rllib_moore.modules.fast.network import FastPaths, build_network
+from rllib_moore.modules.fast.numpy_network import NumpyNetwork
 from rllib_moore.provenance import provenance
 from timing import median_time, timed
 

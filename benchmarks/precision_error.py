@@ -26,6 +26,7 @@ from ray.rllib.core.columns import Columns
 from rllib_moore.algorithms import MTSACConfig
 from rllib_moore.envs import TASK_ID, get_task_set, register_envs
 from rllib_moore.modules import heads, mixing, network
+from rllib_moore.modules.fast import network as fast_network
 from rllib_moore.modules.gram_schmidt import gram_schmidt
 from rllib_moore.provenance import provenance
 
@@ -70,7 +71,7 @@ def bf16_part(part: str | None):
     """The float32 region of `part` ("heads", "gram_schmidt") switched off inside the block."""
     saved = []
     if part == "heads":
-        for cls, name in ((heads.MultiHead, "forward"), (heads.MultiHead, "forward_grouped")):
+        for cls, name in ((heads.MultiHead, "forward"), (fast_network, "forward_grouped")):
             saved.append((cls, name, getattr(cls, name)))
             setattr(cls, name, getattr(cls, name).__wrapped__)
     if part == "gram_schmidt":

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -13,6 +15,8 @@ from rllib_moore.envs import get_task_set
 from rllib_moore.modules import FastMooreNetwork, FastPaths, MooreNetwork, MoorePPOTorchRLModule, NetworkConfig, build_network, network_config
 from rllib_moore.modules.moore import SINGLE_EXPERT
 from rllib_moore.modules.experts import ConvExperts, MLPExperts
+from rllib_moore.modules.fast.conv import forward_native_conv
+from rllib_moore.modules.fast.heads import forward_grouped
 from rllib_moore.modules.heads import MultiHead, SingleHead
 
 METHODS = ("moore", "moe", "single_expert")
@@ -173,7 +177,7 @@ def test_representation_is_tanh_of_task_mix(minigrid_space):
 def test_compiled_mixing_matches_eager(minigrid_space, vector_space, method, first_expert, image):
     """From compiled_min_rows rows on, the compiled Gram-Schmidt + mix + tanh gives the eager values
     and gradients (conv and MLP experts, the first_expert order, MOE's mix without Gram-Schmidt)."""
-    from rllib_moore.modules import mixing
+    from rllib_moore.modules.fast import mixing
 
     n = FastPaths().compiled_min_rows + 5
     space, batch = (minigrid_space, image_batch(n)) if image else (vector_space, vector_batch(n))
@@ -234,7 +238,7 @@ def test_multi_head_gradient_only_from_own_task(minigrid_space, method, task):
 def test_multi_head_routes_samples_in_order(path, hidden):
     torch.manual_seed(0)
     head = MultiHead(num_tasks=4, in_dim=6, out_dim=3, hidden=hidden)
-    forward = getattr(head, path)
+    forward = head.forward if path == "forward" else functools.partial(forward_grouped, head)
     v = torch.randn(20, 6)
     tid = torch.tensor([3, 0, 2, 2, 1, 0, 3, 3, 1, 0, 2, 0, 0, 1, 3, 2, 2, 0, 1, 3])
     out = forward(v, tid)
@@ -270,7 +274,8 @@ def test_multi_head_forms_give_the_same_gradients():
     for path in ("forward_grouped", "forward"):
         head.zero_grad(set_to_none=True)
         x = v.clone().requires_grad_()
-        (getattr(head, path)(x, tid) ** 2).sum().backward()
+        forward = head.forward if path == "forward" else functools.partial(forward_grouped, head)
+        (forward(x, tid) ** 2).sum().backward()
         grads[path] = [x.grad] + [p.grad if p.grad is not None else torch.zeros_like(p) for p in head.parameters()]
     for grouped, batched in zip(grads["forward_grouped"], grads["forward"]):
         torch.testing.assert_close(grouped, batched)
@@ -279,7 +284,7 @@ def test_multi_head_forms_give_the_same_gradients():
 
 def test_conv_experts_agree_across_convolution_backends():
     """A few rows run PyTorch's own convolution, many rows oneDNN's: the same values and gradients."""
-    from rllib_moore.modules.fast_paths import ConvPaths
+    from rllib_moore.modules.fast.network import ConvPaths
 
     few_rows = FastPaths().native_conv_max_rows
     torch.manual_seed(0)
@@ -291,7 +296,7 @@ def test_conv_experts_agree_across_convolution_backends():
     experts.zero_grad()
     many = experts(obs)  # [20, 2, 1024], the plain forward; only its first rows reach the loss
     many[:few_rows].square().sum().backward()
-    torch.testing.assert_close(experts.forward_native_conv(few), many[:few_rows], rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(forward_native_conv(experts, few), many[:few_rows], rtol=1e-5, atol=1e-5)
     for few_grad, p in zip(few_grads, experts.parameters()):
         torch.testing.assert_close(few_grad, p.grad, rtol=1e-4, atol=1e-4)
     assert torch.backends.mkldnn.enabled  # the backend switch does not leak out
@@ -318,8 +323,8 @@ def minigrid_batch() -> tuple[torch.Tensor, torch.Tensor]:
 
 def test_conv_experts_on_distinct_windows_equal_the_dense_convolution(minigrid_batch):
     """Many MiniGrid rows run the CNN once per distinct 4x4 window: the dense values and gradients."""
-    from rllib_moore.modules.experts import distinct_windows
-    from rllib_moore.modules.fast_paths import ConvPaths
+    from rllib_moore.modules.fast.conv import distinct_windows
+    from rllib_moore.modules.fast.network import ConvPaths
 
     fast = FastPaths()
     minigrid_views = minigrid_batch[0]
@@ -342,8 +347,8 @@ def test_conv_experts_on_distinct_windows_equal_the_dense_convolution(minigrid_b
 
 def test_distinct_rows_is_exact_or_none():
     """distinct[index] rebuilds the rows; a hash collision, a NaN or too many distinct rows give None."""
-    from rllib_moore.modules.distinct import distinct_rows
-    from rllib_moore.modules.experts import distinct_windows
+    from rllib_moore.modules.fast.distinct import distinct_rows
+    from rllib_moore.modules.fast.conv import distinct_windows
 
     torch.manual_seed(0)
     rows = torch.randint(0, 3, (500, 4)).float()  # at most 81 distinct rows
@@ -368,7 +373,7 @@ def test_distinct_inputs_off(minigrid_space):
 @pytest.mark.parametrize("method", METHODS)
 def test_network_on_distinct_rows_equals_every_row(minigrid_batch, method):
     """Repeated (view, task) rows are computed once: the values and gradients of computing every row."""
-    from rllib_moore.modules.distinct import distinct_inputs
+    from rllib_moore.modules.fast.distinct import distinct_inputs
 
     fast = FastPaths()
     views, tasks = minigrid_batch

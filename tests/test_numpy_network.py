@@ -1,4 +1,4 @@
-"""The env runners' numpy forward (modules/numpy_network.py): the torch forward's values, fresh weights,
+"""The env runners' numpy forward (modules/fast/numpy_network.py): the torch forward's values, fresh weights,
 and a snapshot that drifts from the torch forward caught when it is taken."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from rllib_moore.algorithms import MTPPOConfig
 from rllib_moore.envs import OBS, TASK_ID
 from rllib_moore.modules import FastPaths, NetworkConfig, build_network
 from rllib_moore.modules.experts import ConvExperts
-from rllib_moore.modules.numpy_network import NumpyNetwork
+from rllib_moore.modules.fast.numpy_network import NumpyNetwork
 from test_modules import build, image_batch, vector_space  # noqa: F401  (fixtures; minigrid_space is conftest.py's)
 
 

@@ -14,6 +14,8 @@ from ray.rllib.core.columns import Columns
 from rllib_moore.algorithms import MTPPOConfig, MTSACConfig
 from rllib_moore.envs import TASK_ID, get_task_set
 from rllib_moore.modules import heads, mixing, network
+from rllib_moore.modules.fast import mixing as fast_mixing
+from rllib_moore.modules.fast import network as fast_network
 from rllib_moore.modules import sac_module as out
 from rllib_moore.modules.gram_schmidt import gram_schmidt
 from rllib_moore.modules import precision
@@ -162,8 +164,8 @@ def test_fp32_update_is_bit_identical_to_the_code_without_the_setting(learners, 
     plain_gs = gram_schmidt.__wrapped__
     for module in (mixing, network):  # the modules that call it
         monkeypatch.setattr(module, "gram_schmidt", plain_gs)
-    for cls, name in ((heads.MultiHead, "forward"), (heads.MultiHead, "forward_grouped"), (heads.SingleHead, "forward")):
-        monkeypatch.setattr(cls, name, getattr(cls, name).__wrapped__)
+    for owner, name in ((heads.MultiHead, "forward"), (fast_network, "forward_grouped"), (heads.SingleHead, "forward")):
+        monkeypatch.setattr(owner, name, getattr(owner, name).__wrapped__)
     fwd_b, losses_b, grads_b = sac_step(fp32, batch)
     assert losses_a == losses_b
     for key, value in fwd_a.items():
@@ -217,7 +219,7 @@ def test_compiled_mix_keeps_gram_schmidt_float32_under_bf16():
     gen = torch.Generator().manual_seed(0)
     u, w = torch.randn(300, 4, 400, generator=gen).bfloat16(), torch.randn(300, 4, generator=gen)
     with forward_precision("bf16", "cpu"):
-        compiled = mixing.CompiledMix(min_rows=1)(u, w, True)
+        compiled = fast_mixing.CompiledMix(min_rows=1)(u, w, True)
         eager = mixing.mix_experts(u, w, True)
     assert compiled.dtype == eager.dtype == torch.float32
     assert torch.allclose(compiled, eager, atol=1e-5)

@@ -76,7 +76,7 @@ PRIVATE_NAMES = [
 ]
 RAY_PRIVATE_MODULE = re.compile(r"ray(\.\w+)*\._")  # a private module on a Ray import path: ray._common
 NOT_RAY_ROOTS = {"torch", "np", "numpy"}  # torch._dynamo, np._core, ...: torch's and numpy's, not Ray's
-NOT_RAY_NAMES = {"_version"}  # a torch tensor's in-place version counter (modules/numpy_network.py), not Ray's
+NOT_RAY_NAMES = {"_version"}  # a torch tensor's in-place version counter (modules/fast/numpy_network.py), not Ray's
 
 
 def resolve(owner: str):

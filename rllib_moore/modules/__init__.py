@@ -3,7 +3,7 @@
 from rllib_moore.modules.gram_schmidt import gram_schmidt
 from rllib_moore.modules.config import NetworkConfig, NetworkSpec
 from rllib_moore.modules.network import MooreNetwork
-from rllib_moore.modules.fast_paths import FastMooreNetwork, FastPaths, build_network
+from rllib_moore.modules.fast.network import FastMooreNetwork, FastPaths, build_network
 from rllib_moore.modules.method import Method
 from rllib_moore.modules.methods import METHODS, build_method, network_config, register_method
 from rllib_moore.modules.ppo_module import MoorePPOTorchRLModule

@@ -20,7 +20,7 @@ from rllib_moore.envs.multitask import OBS, TASK_ID
 
 def exploration_dist_inputs(module, observations: list[dict], device: torch.device) -> torch.Tensor:
     """module._forward_exploration's action-distribution inputs [B, ...] for B task-id observations:
-    computed in numpy where the module offers it (numpy_actor, modules/numpy_network.py)."""
+    computed in numpy where the module offers it (numpy_actor, modules/fast/numpy_network.py)."""
     obs = np.stack([o[OBS] for o in observations])
     task_id = np.array([o[TASK_ID] for o in observations])
     numpy_actor = getattr(module, "numpy_actor", None)

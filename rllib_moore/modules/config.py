@@ -38,9 +38,9 @@ class NetworkConfig:
     task_id_in_input: bool = False  # concatenate the one-hot task id to a vector input (the paper's MTSAC)
     first_expert: int = 0  # the expert Gram-Schmidt starts from (the paper's u1/u2/u3 ablation)
     transfer_from: str | None = None  # a checkpoint whose experts are loaded and frozen (modules/transfer.py)
-    compiled_mixing: bool = True  # fuse Gram-Schmidt + mix + tanh with torch.compile for large CPU batches (modules/mixing.py)
-    numpy_inference: bool = True  # env runners' and evaluation's forward of conv experts in numpy (modules/numpy_network.py)
-    distinct_inputs: bool = True  # repeated views and 4x4 windows computed once on large CPU batches (modules/distinct.py)
+    compiled_mixing: bool = True  # fuse Gram-Schmidt + mix + tanh with torch.compile for large CPU batches (modules/fast/mixing.py)
+    numpy_inference: bool = True  # env runners' and evaluation's forward of conv experts in numpy (modules/fast/numpy_network.py)
+    distinct_inputs: bool = True  # repeated views and 4x4 windows computed once on large CPU batches (modules/fast/distinct.py)
     # Soft-Modules (modules/soft_modules.py): the authors' MT10 network; their MT50's is 4 layers x 4 modules of 128
     num_layers: int = 2  # the base network's layers of modules
     num_modules: int = 2  # modules per layer

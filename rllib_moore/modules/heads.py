@@ -10,22 +10,13 @@ from rllib_moore.modules.layers import Hidden, tanh_mlp
 from rllib_moore.modules.precision import float32_under_autocast
 
 
-def is_grouped(task_id: torch.Tensor) -> bool:
-    """Whether the task ids are in ascending order, each task's samples one contiguous run."""
-    return bool((task_id[1:] >= task_id[:-1]).all())
-
-
 class MultiHead(nn.Module):
     """One output function per task, chosen by each sample's task id.
 
     The T output functions are stored stacked: per layer a [T, in, out] weight and a [T, 1, out]
-    bias (initialised as T separate PyTorch MLPs, in the same order). Two forms compute the same:
-    - forward: every head on every sample as batched matmuls, then each sample's own output; no
-      host sync. The plain form: on accelerators, and on the CPU for the env runners' few rows.
-    - forward_grouped: samples grouped by task (one argsort), each group through its task's layers,
-      the results put back in order. benchmarks/heads.py measures it faster on the CPU at training
-      batch sizes, because forward computes every head for every sample. Grouping needs the group
-      sizes on the host, though, a device sync on an accelerator. modules/fast_paths.py picks it.
+    bias (initialised as T separate PyTorch MLPs, in the same order). forward runs every head on
+    every sample as batched matmuls, then takes each sample's own output: no host sync. The CPU's
+    faster form for training batches, samples grouped by task: modules/fast/heads.py.
     """
 
     def __init__(self, num_tasks: int, in_dim: int, out_dim: int, hidden: Hidden = 128):
@@ -47,38 +38,6 @@ class MultiHead(nn.Module):
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
             x = torch.baddbmm(b, torch.tanh(x) if i else x, w)  # [T, B, out]
         return x[task_id, torch.arange(v.shape[0], device=v.device)]  # [B, out]
-
-    @float32_under_autocast
-    def forward_grouped(self, v: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
-        """Samples grouped by task, each group through its own head (group sizes on the host)."""
-        counts = torch.bincount(task_id, minlength=self.num_tasks).tolist()
-        if len(counts) > self.num_tasks:
-            raise ValueError(
-                f"task id {len(counts) - 1} has no head ({self.num_tasks} heads); "
-                f"use a module built for this task set"
-            )
-        if not task_id.numel():
-            return v.new_empty(0, self.out_dim)
-        # Per task, its [in, out] weight and [1, out] bias of every layer (views: unbind's
-        # backward is one stack per parameter, not T zero-filled copies).
-        weights = list(zip(*(w.unbind(0) for w in self.weights)))
-        biases = list(zip(*(b.unbind(0) for b in self.biases)))
-        grouped = is_grouped(task_id)  # e.g. the SAC replay's batches, or sorted by the fast network
-        order = None if grouped else torch.argsort(task_id, stable=True)
-        groups = torch.split(v if grouped else v[order], counts)
-        outs = torch.cat([_layers(g, weights[t], biases[t]) for t, (g, n) in enumerate(zip(groups, counts)) if n])
-        if grouped:
-            return outs
-        out = v.new_empty(v.shape[0], self.out_dim)
-        out[order] = outs
-        return out
-
-
-def _layers(x: torch.Tensor, weights, biases) -> torch.Tensor:
-    """x @ W + b per layer ([in, out] weights, [1, out] biases), tanh between the layers."""
-    for i, (w, b) in enumerate(zip(weights, biases)):
-        x = torch.addmm(b, torch.tanh(x) if i else x, w)
-    return x
 
 
 def xavier_init_heads_(head: nn.Module) -> None:

@@ -1,5 +1,5 @@
 """MOORE, MOE and the single expert as methods: the networks of modules/network.py over the paper's
-experts (modules/experts.py), with the CPU fast paths (modules/fast_paths.py).
+experts (modules/experts.py), with the CPU fast paths (modules/fast/network.py).
 
 MOORE orthonormalises the k expert outputs with Gram-Schmidt before the task's weights w_c mix
 them; MOE mixes them as they are; the single expert (the MTPPO / MTSAC baselines) has one expert
@@ -12,7 +12,7 @@ from torch import nn
 
 from rllib_moore.modules.config import NetworkConfig, NetworkSpec
 from rllib_moore.modules.experts import build_experts
-from rllib_moore.modules.fast_paths import build_network
+from rllib_moore.modules.fast.network import build_network
 from rllib_moore.modules.method import Method
 from rllib_moore.modules.network import MIXED, ONE_EXPERT, ORTHOGONAL
 from rllib_moore.rules import integer

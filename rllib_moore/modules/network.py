@@ -4,7 +4,7 @@ h: the k experts; GS: Gram-Schmidt (MOORE only, from expert `first_expert`); w_c
 from the task encoder; f_c: task c's output function (or one shared head). MOE is the same network
 without Gram-Schmidt; the single-expert methods have one expert and no task encoder. Actor and
 critic (PPO and SAC alike) are each one network. This module is the math and nothing else; the CPU
-fast paths that compute the same values faster are in modules/fast_paths.py.
+fast paths that compute the same values faster are in modules/fast/network.py.
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ from rllib_moore.envs.multitask import OBS, TASK_ID, check_multitask_space
 from rllib_moore.modules.experts import build_experts as experts_of_shape
 from rllib_moore.modules.config import NetworkSpec
 from rllib_moore.modules.methods import build_method, network_config
-from rllib_moore.modules.numpy_network import NumpyNetwork
+from rllib_moore.modules.fast.numpy_network import NumpyNetwork
 from rllib_moore.modules.rllib_warnings import quiet_rl_module_config_deprecation
 from rllib_moore.modules.transfer import load_frozen_experts
 
@@ -49,7 +49,7 @@ class MoorePPOTorchRLModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
 
     def numpy_actor(self, rows: int) -> NumpyNetwork | None:
         """The actor's forward in numpy for a batch of `rows` (env runners, evaluation), or None
-        where _forward_exploration serves (modules/numpy_network.py; a method without one: None)."""
+        where _forward_exploration serves (modules/fast/numpy_network.py; a method without one: None)."""
         numpy_forward = getattr(self.actor, "numpy_forward", None)
         return None if numpy_forward is None else numpy_forward(rows)
 

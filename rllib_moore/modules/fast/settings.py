@@ -1,4 +1,4 @@
-"""FastPaths: which CPU fast paths a network takes (modules/fast_paths.py, modules/numpy_network.py),
+"""FastPaths: which CPU fast paths a network takes (modules/fast/network.py, modules/fast/numpy_network.py),
 and from which batch sizes, each with the measurement behind it."""
 
 from __future__ import annotations
@@ -12,14 +12,14 @@ from rllib_moore.modules.config import NetworkConfig
 class FastPaths:
     """Which CPU fast paths a network takes, and from which batch sizes (measured on this project's 2-core host)."""
 
-    # Repeated (observation, task) rows computed once (modules/distinct.py), for experts whose inputs
+    # Repeated (observation, task) rows computed once (modules/fast/distinct.py), for experts whose inputs
     # repeat (MiniGrid's views): from this many rows, if at most this fraction is distinct. A learner
     # minibatch of MT3 holds ~1/3 distinct rows early in training (docs/benchmarks.md, session 8;
     # mt3_ab8_rows_*.json: MT3 iteration 6.5 -> 5.0 s).
     distinct_rows: bool = True
     distinct_rows_min_rows: int = 64
     distinct_rows_max_fraction: float = 0.75
-    # ConvExperts once per distinct 4x4 window (ConvExperts.forward_on_distinct_windows): 768 rows
+    # ConvExperts once per distinct 4x4 window (fast/conv.py's forward_on_distinct_windows): 768 rows
     # 50.2 -> 21.4 ms forward + backward, 192 rows 14.5 -> 12.1 ms, 128 rows no gain; more than a fifth
     # of the windows distinct (images that do not repeat): the dense convolution is faster
     # (benchmarks/distinct_windows.py, distinct_windows.json; mt3_ab8_windows_*.json).
@@ -31,16 +31,16 @@ class FastPaths:
     # is 2-3x slower (benchmarks/conv_backends.py, conv_backends.json).
     native_conv: bool = True
     native_conv_max_rows: int = 12
-    # MultiHead.forward_grouped (rows sorted by task, each head on its own rows) for batches of more
+    # fast/heads.py's forward_grouped (rows sorted by task, each head on its own rows) for batches of more
     # than this many rows x heads; below, every head on every row (MultiHead.forward): MT3's sampling
     # forward, 3 x 3, 334 -> 257 us; at MT7's 7 x 7 grouping is faster (benchmarks/heads.py, heads.json).
     grouped_heads: bool = True
     all_heads_max_rows_x_heads: int = 16
-    # Gram-Schmidt + mix + tanh fused by torch.compile (modules/mixing.py) from this many rows: 768
+    # Gram-Schmidt + mix + tanh fused by torch.compile (modules/fast/mixing.py) from this many rows: 768
     # rows 16.2 -> 7.1 ms forward + backward (benchmarks/mixing.py, mixing.json; mt3_ab6_compiled_*.json).
     compiled_mixing: bool = True
     compiled_min_rows: int = 256
-    # The env runners' and the evaluation's forward in numpy (modules/numpy_network.py), up to this many
+    # The env runners' and the evaluation's forward in numpy (modules/fast/numpy_network.py), up to this many
     # rows: MT3 3 rows 936 -> 391 us, MT7 256 rows 27.0 -> 33.4 ms (slower: torch serves there)
     # (benchmarks/numpy_inference.py, numpy_inference.json; mt3_ab7_numpy_*.json).
     numpy_inference: bool = True

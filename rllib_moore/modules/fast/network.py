@@ -1,7 +1,7 @@
 """The CPU fast paths of the networks: the same values as MooreNetwork (modules/network.py), faster.
 
 Every shortcut and every batch size it starts or stops at is one field of FastPaths
-(modules/fast_path_settings.py); the network
+(modules/fast/settings.py); the network
 that takes them, FastMooreNetwork, chooses them once when it is built (from the model_config
 switches `distinct_inputs`, `compiled_mixing`, `numpy_inference`) and runs the plain
 MooreNetwork.forward on accelerators. Its parameters are MooreNetwork's (same state_dict keys), so
@@ -16,13 +16,15 @@ import torch
 from torch import nn
 
 from rllib_moore.modules.config import NetworkConfig
-from rllib_moore.modules.distinct import distinct_inputs
 from rllib_moore.modules.experts import ConvExperts
-from rllib_moore.modules.fast_path_settings import FastPaths
-from rllib_moore.modules.heads import MultiHead, is_grouped
-from rllib_moore.modules.mixing import CompiledMix
+from rllib_moore.modules.fast.conv import forward_native_conv, forward_on_distinct_windows
+from rllib_moore.modules.fast.distinct import distinct_inputs
+from rllib_moore.modules.fast.heads import forward_grouped, is_grouped
+from rllib_moore.modules.fast.mixing import CompiledMix
+from rllib_moore.modules.fast.settings import FastPaths
+from rllib_moore.modules.heads import MultiHead
 from rllib_moore.modules.network import MooreNetwork
-from rllib_moore.modules.numpy_network import NumpyNetwork, numpy_snapshot
+from rllib_moore.modules.fast.numpy_network import NumpyNetwork, numpy_snapshot
 
 
 class ConvPaths:
@@ -36,9 +38,9 @@ class ConvPaths:
         """obs [B, C, H, W] -> [B, k, d], experts.forward's values."""
         fast, rows = self.fast, obs.shape[0]
         if fast.native_conv and rows <= fast.native_conv_max_rows:
-            return experts.forward_native_conv(obs)
+            return forward_native_conv(experts, obs)
         if fast.distinct_windows and rows >= fast.distinct_windows_min_rows:
-            out = experts.forward_on_distinct_windows(obs, fast.distinct_windows_max_fraction)
+            out = forward_on_distinct_windows(experts, obs, fast.distinct_windows_max_fraction)
             if out is not None:
                 return out
         return experts(obs)
@@ -51,7 +53,7 @@ class FastMooreNetwork(MooreNetwork):
     def __init__(self, experts: nn.Module, num_tasks: int, out_dim: int, cfg: NetworkConfig, fast: FastPaths):
         super().__init__(experts, num_tasks, out_dim, cfg)
         self.fast = fast
-        self._distinct_rows = fast.distinct_rows and experts.inputs_repeat
+        self._distinct_rows = fast.distinct_rows and isinstance(experts, ConvExperts)  # symbolic grid views repeat; states do not
         self._conv_paths = ConvPaths(fast) if isinstance(experts, ConvExperts) else None
         mixes = fast.compiled_mixing and self.task_encoder is not None
         self._compiled_mix = CompiledMix(fast.compiled_min_rows) if mixes else None
@@ -84,7 +86,7 @@ class FastMooreNetwork(MooreNetwork):
         x = self.expert_inputs(x, task_id)
         u = self.experts(x) if self._conv_paths is None else self._conv_paths(self.experts, x)  # [B, k, d]
         v = self._mix(u, task_id)  # [B, d]
-        return self.head.forward_grouped(v, task_id) if grouped_heads else self.head(v, task_id)  # [B, out]
+        return forward_grouped(self.head, v, task_id) if grouped_heads else self.head(v, task_id)  # [B, out]
 
     def _mix(self, u: torch.Tensor, task_id: torch.Tensor) -> torch.Tensor:
         """MooreNetwork.mix, compiled for large batches: [B, k, d] -> [B, d]."""
@@ -95,7 +97,7 @@ class FastMooreNetwork(MooreNetwork):
 
     def numpy_forward(self, rows: int) -> NumpyNetwork | None:
         """This network's no-grad forward in numpy for a batch of `rows` rows (env runners,
-        evaluation), or None where the torch forward serves (modules/numpy_network.py)."""
+        evaluation), or None where the torch forward serves (modules/fast/numpy_network.py)."""
         if not self._numpy_inference or rows > self.fast.numpy_max_rows:
             return None
         return numpy_snapshot(self, self.fast)

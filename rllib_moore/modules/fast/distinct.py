@@ -1,7 +1,7 @@
 """Exact deduplication of float rows: a function computed once per distinct row, then gathered.
 
 MiniGrid's symbolic views repeat, whole (an agent facing the same wall) and in their 4x4
-windows: the fast network (modules/fast_paths.py) runs once per distinct (view, task) row and
+windows: the fast network (modules/fast/network.py) runs once per distinct (view, task) row and
 ConvExperts once per distinct window (modules/experts.py); the backward of the gather adds the gradients of
 equal rows, so values and gradients are the dense computation's up to float rounding.
 """

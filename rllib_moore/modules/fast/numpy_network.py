@@ -8,7 +8,7 @@ the network's weights that is taken again whenever a parameter changes (weight s
 the parameters in place, which bumps their version counters). Its outputs equal the torch
 forward's to float32 rounding (tests/test_numpy_network.py), and every snapshot checks that on a
 probe batch when it is taken, so the two cannot drift apart silently. No autograd: the learner
-keeps torch. Its batch sizes: FastPaths (modules/fast_path_settings.py).
+keeps torch. Its batch sizes: FastPaths (modules/fast/settings.py).
 
 Layout: activations are channels-last, [k, B, H, W, C] per expert, and each 2x2 convolution is
 one matmul of its patches ([k, B*H'*W', 4C] @ [k, 4C, C']). The last layer's output flattens in
@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from rllib_moore.modules.experts import ConvExperts
-from rllib_moore.modules.fast_path_settings import FastPaths
+from rllib_moore.modules.fast.settings import FastPaths
 from rllib_moore.modules.heads import MultiHead, SingleHead
 
 GS_EPS = 1e-8  # as rllib_moore.modules.gram_schmidt: norms are sqrt(max(||v||^2, eps^2))
