@@ -10,7 +10,7 @@ from ray.rllib.core.columns import Columns
 from ray.rllib.evaluation.postprocessing import Postprocessing
 
 from rllib_moore.algorithms import MTPPOConfig
-from rllib_moore.algorithms.mtppo import expert_cosine_similarity
+from rllib_moore.modules.cosine import expert_cosine_similarity
 from rllib_moore.algorithms.pcgrad import pcgrad_mean, project_conflicting
 from rllib_moore.envs import OBS, TASK_ID
 from rllib_moore.modules.config import NetworkConfig

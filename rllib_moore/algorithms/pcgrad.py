@@ -1,7 +1,7 @@
 """PCGrad (Yu et al. 2020, "Gradient Surgery for Multi-Task Learning"): task gradients that
 conflict are projected onto each other's normal plane before they are combined.
 
-Pure tensor functions; MTPPOTorchLearner (mtppo.py) applies them per network.
+Pure tensor functions; MTPPOTorchLearner (mtppo/learner.py) applies them per network.
 """
 
 from __future__ import annotations

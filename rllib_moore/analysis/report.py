@@ -497,13 +497,11 @@ def mean_abs_cosine(actor, obs, task_ids) -> float | None:
     """Mean |cos| over observations and expert pairs i < j of the actor's k expert representations."""
     import torch
 
+    from rllib_moore.modules.cosine import expert_cosine_similarity
+
     with torch.no_grad():
-        u = torch.nn.functional.normalize(actor.expert_representations(obs, task_ids).double(), dim=-1)
-    k = u.shape[1]
-    if k < 2:
-        return None
-    i, j = torch.triu_indices(k, k, offset=1)
-    return float((u @ u.transpose(1, 2))[:, i, j].abs().mean())
+        u = actor.expert_representations(obs, task_ids).double()  # [B, k, d]
+    return float(expert_cosine_similarity(u).mean()) if u.shape[1] >= 2 else None
 
 
 def analyse_checkpoint(path: str) -> CheckpointAnalysis:

@@ -1,234 +1,31 @@
-"""Multi-task PPO (MTPPO) as the paper ran it on MiniGrid.
-
-What differs from RLlib's PPO, and why (the authors' settings: docs/authors_settings.md, MiniGrid: MTPPO settings):
-- advantages are normalised per task, not over the whole batch;
-- actor and critic are separate networks with their own Adam; the actor is trained for
-  `num_epochs` (8) epochs over minibatches, the critic for `critic_num_epochs` (1); with
-  `critic_full_batch` (default, the authors': MushroomRL's batch_size=0) each critic epoch is one
-  Adam step on the gradient of the whole batch, taken at the start of the update, before the
-  actor's minibatches (`critic_full_batch: false`: a critic step with every minibatch of the
-  critic's epochs);
-- plain MSE critic loss (no value clipping), no KL penalty;
-- every iteration samples `steps_per_task` vector steps, one env step per task each, and
-  minibatches hold `minibatch_size_per_task` x n_tasks samples;
-- evaluation: `eval_episodes_per_task` episodes per task, stochastic policy,
-  undiscounted return (rllib_moore/algorithms/evaluation.py);
-- the training step is RLlib PPO's (sample, update, sync weights) written out, so that each timer
-  is also summed over the iteration (`timers/<timer>_iteration_s`).
-
-Baselines, off by default: `pcgrad` (PCGrad on the per-task losses, rllib_moore/algorithms/pcgrad.py;
-the full-batch critic projects the per-task gradients of the whole batch) and `cosine_loss_coeff`
-(the paper's appendix cosine-similarity regulariser, for MOE).
-"""
+"""MTPPO's learner: the PPO loss with its own actor and critic optimisers, the full-batch critic step, PCGrad, the cosine regulariser."""
 
 from __future__ import annotations
 
-import math
 from typing import Any, Callable, Iterable, Iterator
 
 import torch
-from ray.rllib.algorithms.ppo import PPO, PPOConfig
 from ray.rllib.algorithms.ppo.torch.ppo_torch_learner import PPOTorchLearner
-from ray.rllib.connectors.connector_v2 import ConnectorV2
-from ray.rllib.core import ALL_MODULES
 from ray.rllib.core.columns import Columns
-from ray.rllib.core.rl_module.apis import ValueFunctionAPI
-from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 from ray.rllib.evaluation.postprocessing import Postprocessing
-from ray.rllib.execution.rollout_ops import synchronous_parallel_sample
 from ray.rllib.policy.sample_batch import SampleBatch
 from ray.rllib.utils.annotations import override
-from ray.rllib.utils.metrics import (
-    ENV_RUNNER_RESULTS,
-    ENV_RUNNER_SAMPLING_TIMER,
-    LEARNER_RESULTS,
-    LEARNER_UPDATE_TIMER,
-    NUM_ENV_STEPS_SAMPLED_LIFETIME,
-    NUM_MODULE_STEPS_TRAINED_LIFETIME,
-    SYNCH_WORKER_WEIGHTS_TIMER,
-)
-from ray.rllib.utils.numpy import convert_to_numpy
-from ray.rllib.utils.postprocessing.value_predictions import compute_value_targets
 
-from rllib_moore.algorithms.checks import check_config
-from rllib_moore.algorithms.common import (
-    MultiTaskConfigMixin,
-    balance_envs,
-    register_env_of,
-    set_multitask_defaults,
-    timed,
-)
 from rllib_moore.algorithms.distributed import (
-    average_over_learners, broadcast_from_first_learner, max_over_learners, num_learner_processes, sum_over_learners,
+    average_over_learners, broadcast_from_first_learner, max_over_learners, num_learner_processes,
+    sum_over_learners,
 )
-from rllib_moore.algorithms.evaluation import EvaluatedWeightsSteps
 from rllib_moore.algorithms.guards import NonFiniteUpdateGuard
+from rllib_moore.algorithms.mtppo.connector import TaskNormalizedGAE, rows_per_task
 from rllib_moore.algorithms.pcgrad import pcgrad_mean
 from rllib_moore.algorithms.precision import MixedPrecisionLearner
-from rllib_moore.algorithms.run_state import LearnerProcessRNG, ResumableRun
+from rllib_moore.algorithms.run_state import LearnerProcessRNG
 from rllib_moore.envs.multitask import OBS, TASK_ID, task_set_of
+from rllib_moore.modules.cosine import expert_cosine_similarity
 from rllib_moore.modules.network import MooreNetwork
-from rllib_moore.modules.precision import float32_under_autocast
-from rllib_moore.modules.ppo_module import MoorePPOTorchRLModule
 
 
 PCGRAD_RNG = "pcgrad_rng"  # learner state key of PCGrad's projection-order generator
-
-
-class MTPPOConfig(MultiTaskConfigMixin, PPOConfig):
-    """PPOConfig with the paper's MiniGrid settings as defaults."""
-
-    def __init__(self, algo_class=None):
-        super().__init__(algo_class=algo_class or MTPPO)
-        # Paper / authors' settings (docs/authors_settings.md, MiniGrid: MTPPO settings).
-        self.lr = 1e-3
-        self.gamma = 0.99
-        self.lambda_ = 0.95
-        self.clip_param = 0.2
-        self.entropy_coeff = 0.01
-        self.num_epochs = 8
-        self.use_kl_loss = False
-        self.kl_coeff = 0.0
-        self.vf_clip_param = math.inf
-        self.vf_loss_coeff = 1.0
-        self.grad_clip = None
-        # Multi-task settings.
-        self.steps_per_task = 2000  # vector steps per iteration; each steps every task once
-        self.minibatch_size_per_task = 256  # policy minibatch rows per task (drawn at random from the whole batch)
-        self.critic_lr = 1e-3  # the critic's Adam learning rate (lr: the actor's)
-        self.critic_num_epochs = 1  # critic epochs per iteration
-        self.critic_full_batch = True  # each critic epoch: one step on the whole batch's gradient
-        self.eval_episodes_per_task = 16  # evaluation episodes per task after every iteration (stochastic policy)
-        self.pcgrad = False  # PCGrad: per-task gradients, conflicting ones projected (Yu et al. 2020)
-        self.cosine_loss_coeff = 0.0  # weight of the mean |cosine| between expert outputs (0: off)
-        set_multitask_defaults(self)
-        self.rl_module_spec = RLModuleSpec(module_class=MoorePPOTorchRLModule)
-        self.shuffle_batch_per_epoch = True
-
-    @override(PPOConfig)
-    def get_default_learner_class(self):
-        return MTPPOTorchLearner
-
-    def multitask(
-        self,
-        *,
-        steps_per_task: int | None = None,
-        minibatch_size_per_task: int | None = None,
-        critic_lr: float | None = None,
-        critic_num_epochs: int | None = None,
-        critic_full_batch: bool | None = None,
-        eval_episodes_per_task: int | None = None,
-        pcgrad: bool | None = None,
-        cosine_loss_coeff: float | None = None,
-        learner_precision: str | None = None,
-    ) -> "MTPPOConfig":
-        """Sets the multi-task settings (None keeps the current value)."""
-        for name, value in dict(locals()).items():
-            if name != "self" and value is not None:
-                setattr(self, name, value)
-        return self
-
-    @override(PPOConfig)
-    def validate(self) -> None:
-        check_config(self)  # every setting's type and range, model_config and env_config
-        register_env_of(self)  # the task set needs no register_envs() call
-        # Derive the batch sizes from the task count: equal samples per task.
-        if self.env is not None and not self.in_evaluation:
-            n = balance_envs(self)
-            runners, learners = max(1, self.num_env_runners), max(1, self.num_learners)
-            for name, rows in (("train batch", self.steps_per_task * n), ("minibatch", self.minibatch_size_per_task * n)):
-                if rows % learners:
-                    raise ValueError(
-                        f"the {name} of {rows} rows cannot be split into equal shares for num_learners="
-                        f"{self.num_learners}; use a num_learners that divides {rows}")
-            # An iteration trains on a full batch, also while an env runner restarts.
-            self.min_sample_timesteps_per_iteration = self.steps_per_task * n
-            self.train_batch_size_per_learner = self.steps_per_task * n // learners
-            self.minibatch_size = self.minibatch_size_per_task * n // learners
-            self.rollout_fragment_length = self.steps_per_task * n // (
-                runners * self.num_envs_per_env_runner
-            ) or 1
-        super().validate()
-
-
-class TaskNormalizedGAE(ConnectorV2):
-    """GAE value targets, and advantages standardised within each task (the authors' MTPPO).
-
-    The value targets are RLlib's (`compute_value_targets`, on the batch with the extra
-    bootstrap timestep of AddOneTsToEpisodesAndTruncate, as RLlib's GeneralAdvantageEstimation
-    uses). RLlib's connector then standardises over the whole batch; this one standardises each
-    task's raw advantages with that task's mean and std over every learner's rows, so several
-    learners compute what one learner does.
-    """
-
-    def __init__(self, input_observation_space=None, input_action_space=None, *, gamma: float, lambda_: float):
-        super().__init__(input_observation_space, input_action_space)
-        self.gamma, self.lambda_ = gamma, lambda_
-
-    def __call__(self, *, rl_module, batch, episodes, **kwargs):
-        for module_id, module_batch in batch.items():
-            module = rl_module[module_id]
-            if not isinstance(module, ValueFunctionAPI):
-                continue
-            with torch.no_grad():
-                values = module.compute_values(module_batch)  # [N], the bootstrap rows included
-            targets = compute_value_targets(
-                values=convert_to_numpy(values),
-                rewards=convert_to_numpy(module_batch[Columns.REWARDS]),
-                terminateds=convert_to_numpy(module_batch[Columns.TERMINATEDS]),
-                truncateds=convert_to_numpy(module_batch[Columns.TRUNCATEDS]),
-                gamma=self.gamma,
-                lambda_=self.lambda_,
-            )
-            targets = torch.as_tensor(targets, dtype=values.dtype, device=values.device)  # [N]
-            task = module_batch[Columns.OBS][TASK_ID].long()
-            module_batch[Postprocessing.ADVANTAGES] = standardize_per_task(
-                targets - values, task, module_batch.get(Columns.LOSS_MASK), module.unwrapped().num_tasks
-            )
-            module_batch[Postprocessing.VALUE_TARGETS] = targets
-        return batch
-
-
-def standardize_per_task(
-    adv: torch.Tensor, task: torch.Tensor, mask: torch.Tensor | None, num_tasks: int
-) -> torch.Tensor:
-    """(adv - mean_t) / max(std_t, 1e-4) with task t's own mean and std (masked rows excluded).
-
-    The statistics are over every learner's rows. A task with fewer than 2 valid rows keeps its
-    advantages. Per-task sums by index_add, so no host sync and no loop over tasks.
-    """
-    weight = torch.ones_like(adv) if mask is None else mask.to(adv.dtype)  # [N], 0 for masked rows
-    count = sum_over_learners(rows_per_task(task, weight, num_tasks))  # [T]
-    mean = sum_over_learners(adv.new_zeros(num_tasks).index_add_(0, task, adv * weight)) / count.clamp_min(1)
-    centred = adv - mean[task]  # [N]
-    var = sum_over_learners(adv.new_zeros(num_tasks).index_add_(0, task, centred.square() * weight))
-    var = var / (count - 1).clamp_min(1)
-    normalised = centred / var.sqrt().clamp_min(1e-4)[task]
-    return torch.where((count >= 2)[task], normalised, adv)
-
-
-def rows_per_task(task: torch.Tensor, weight: torch.Tensor, num_tasks: int) -> torch.Tensor:
-    """The weighted row count of every task, [N] -> [T] (index_add: no host sync)."""
-    return weight.new_zeros(num_tasks).index_add_(0, task, weight)
-
-
-@float32_under_autocast
-def expert_cosine_similarity(u: torch.Tensor) -> torch.Tensor:
-    """Mean |cos| over the k(k-1)/2 pairs of expert outputs u [B, k, d] -> [B] (0 for k = 1).
-
-    The paper's appendix regulariser E_s[h(s)^T h(s) - I_k], with each expert's output normalised
-    (a "cosine similarity loss"): the diagonal of the Gram matrix is then 1 and cancels I_k, and the
-    k x k matrix is reduced to the mean absolute off-diagonal entry. The absolute value makes 0 the
-    minimum, reached exactly when the outputs are orthogonal (MOORE's hard constraint); a signed sum
-    would reward opposite experts (cos = -1), which are not diverse.
-    """
-    k = u.shape[1]
-    if k < 2:
-        return u.new_zeros(u.shape[0])
-    un = torch.nn.functional.normalize(u, dim=-1, eps=1e-8)  # [B, k, d]
-    gram = un @ un.transpose(1, 2)  # [B, k, k]
-    i, j = torch.triu_indices(k, k, offset=1, device=u.device)  # the pairs i < j
-    return gram[:, i, j].abs().mean(-1)
 
 
 def _expert_cosine_rows(net: MooreNetwork, batch: dict[str, Any]) -> torch.Tensor:
@@ -574,44 +371,3 @@ class MTPPOTorchLearner(LearnerProcessRNG, MixedPrecisionLearner, NonFiniteUpdat
         update = pcgrad_mean(flat, self._pcgrad_generator, present)  # [P]
         chunks = torch.split(update, [p.numel() for p in params])
         return {ref: chunk.view_as(p) for ref, p, chunk in zip(reached, params, chunks)}
-
-
-class MTPPO(ResumableRun, EvaluatedWeightsSteps, PPO):
-    """PPO with MTPPOConfig's defaults and learner."""
-
-    @classmethod
-    @override(PPO)
-    def get_default_config(cls) -> MTPPOConfig:
-        return MTPPOConfig()
-
-    @override(PPO)
-    def training_step(self) -> None:
-        """RLlib PPO's step (sample a full batch, update, sync weights), its timers also summed
-        over the iteration (`timers/<timer>_iteration_s`, as MTSAC's)."""
-        cfg = self.config
-        with timed(self.metrics, ENV_RUNNER_SAMPLING_TIMER):
-            episodes, env_runner_results = synchronous_parallel_sample(
-                worker_set=self.env_runner_group, max_env_steps=cfg.total_train_batch_size,
-                sample_timeout_s=cfg.sample_timeout_s, _uses_new_env_runners=True, _return_metrics=True,
-            )
-            if not episodes:  # every env runner failed: no update this iteration
-                return
-            self.metrics.aggregate(env_runner_results, key=ENV_RUNNER_RESULTS)
-        with timed(self.metrics, LEARNER_UPDATE_TIMER):
-            learner_results = self.learner_group.update(
-                episodes=episodes,
-                timesteps={
-                    NUM_ENV_STEPS_SAMPLED_LIFETIME: self.metrics.peek(
-                        (ENV_RUNNER_RESULTS, NUM_ENV_STEPS_SAMPLED_LIFETIME)),
-                    NUM_MODULE_STEPS_TRAINED_LIFETIME: self.metrics.peek(
-                        (LEARNER_RESULTS, ALL_MODULES, NUM_MODULE_STEPS_TRAINED_LIFETIME), default=0),
-                },
-                num_epochs=cfg.num_epochs, minibatch_size=cfg.minibatch_size,
-                shuffle_batch_per_epoch=cfg.shuffle_batch_per_epoch,
-            )
-            self.metrics.aggregate(learner_results, key=LEARNER_RESULTS)
-        with timed(self.metrics, SYNCH_WORKER_WEIGHTS_TIMER):
-            self.env_runner_group.sync_weights(
-                from_worker_or_learner_group=self.learner_group,
-                policies=set(learner_results[0]) - {ALL_MODULES}, inference_only=True,
-            )
