@@ -337,6 +337,85 @@ def test_single_task_runs_are_grouped_by_their_task():
     assert [len(g["single_expert/multi"]) for g in groups.values()] == [1, 2, 2]
 
 
+def table(summary: str, header: str) -> list[list[str]]:
+    """The cells of every row of the summary's table that starts with `header`."""
+    lines = summary.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(header))
+    rows = []
+    for line in lines[start + 2:]:
+        if not line.startswith("|"):
+            break
+        rows.append([cell.strip() for cell in line.strip("|").split("|")])
+    return rows
+
+
+def test_robustness_rows_are_the_windows_and_holms_test_of_each_pair(moore_report):
+    """No final_evaluation.json here (evaluation after each iteration's update): `final` is the last
+    evaluation, the 384 column; every window of 5 or more is both evaluations, the `last 10` column."""
+    summary = (moore_report / "summary.md").read_text()
+    assert "Final evaluations: 0 of the 4 trials have `final_evaluation.json`." in summary
+    [improvement] = table_rows(summary, "| P(X > Y) |").values()
+    [row] = table(summary, "| P(X > Y) | final | last 5 | last 10 | last 20 | last 10, Holm | status |")
+    assert row[0] == "moore/multi > moe/multi"
+    cells = [cell.rpartition(": ") for cell in row[1:5]]
+    assert cells[0][0] == improvement[2] and all(c[0] == improvement[3] for c in cells[1:])  # 384, last 10
+    assert row[5].startswith(f"{improvement[3]} at 95.0% (m = 1): ")  # one baseline: Holm is the 95% CI itself
+    statuses = [c[2] for c in cells] + [row[5].rpartition(": ")[2]]
+    assert set(statuses) <= {"supported", "consistent", "not supported"}
+    weakest = min(statuses, key=("not supported", "consistent", "supported").index)
+    assert row[6] == weakest
+    robustness = json.loads((moore_report / "aggregates.json").read_text())["task_sets"]["minigrid/MT3"]["robustness"]
+    assert robustness["moore/multi > moe/multi"]["status"] == weakest
+    assert list(robustness["moore/multi > moe/multi"]["windows"]) == ["final", "last 5", "last 10", "last 20"]
+
+
+def test_windows_end_with_the_final_evaluation_and_claims_need_every_one():
+    from rllib_moore.analysis.report import TaskSetResults, task_set_statistics
+    from rllib_moore.analysis.results import RETURN_KEY, X_KEY, Trial
+
+    def trial(seed: int, values: list[float]) -> Trial:  # the last value: its final_evaluation.json's
+        rows = [{X_KEY: 100 * i, RETURN_KEY: v} for i, v in enumerate(values)]
+        return Trial(Path(f"seed{seed}"), {"env": "minigrid/MT3", "seed": seed}, rows, final_evaluation=True)
+
+    # MOORE above MOE in every window but the final evaluation, where it is below
+    moore = [trial(s, [0.8] * 20 + [0.0]) for s in range(4)]
+    moe = [trial(s, [0.1] * 20 + [0.5]) for s in range(4)]
+    part = TaskSetResults(env="minigrid/MT3", metric=RETURN_KEY, methods={"moe/multi": moe, "moore/multi": moore},
+                          marks=[2000], per_task={})
+    stats = task_set_statistics(part, Bootstrap(reps=50))
+    pair = ("moore/multi", "moe/multi")
+    means = {title: stats.aggregates[title]["moore/multi"]["mean"].point for title in ("final", "last 5", "last 20")}
+    assert means == pytest.approx({"final": 0.0, "last 5": 0.8 * 4 / 5, "last 20": 0.8 * 19 / 20})
+    assert [stats.status(t, pair) for t in ("final", "last 5", "last 10", "last 20")] == [
+        "not supported", "supported", "supported", "supported"]
+    assert stats.holm[pair].holds and stats.holm_status(pair) == "supported"
+    assert stats.robust_status(pair) == "not supported"  # the weakest
+
+
+def test_holm_step_down_tests_the_ith_pair_at_1_minus_alpha_over_m_minus_i_plus_1():
+    from rllib_moore.analysis.report import holm_step_down
+    from rllib_moore.analysis.statistics import Interval
+
+    def test_of(lows: dict[str, tuple[float, ...]]):
+        """Each pair's CI low end at 1 - 0.05/m, ..., 1 - 0.05 (its upper end 0.9)."""
+        def test(pair, confidence):
+            levels = [round(1 - 0.05 / k, 6) for k in range(len(lows), 0, -1)]
+            return Interval(0.7, lows[pair][levels.index(round(confidence, 6))], 0.9, (5, 5))
+        return test
+
+    # A above 0.5 at 97.5%, B at 95% only: both hold (A at step 1, B at step 2)
+    tests = holm_step_down(["A", "B"], test_of({"A": (0.52, 0.55), "B": (0.48, 0.51)}))
+    assert {p: (t.holds, t.confidence) for p, t in tests.items()} == {"A": (True, 0.975), "B": (True, 0.95)}
+    # neither above at 97.5%: step 1 stops, B's 95% CI above 0.5 does not count
+    tests = holm_step_down(["A", "B"], test_of({"A": (0.49, 0.55), "B": (0.48, 0.51)}))
+    assert {p: (t.holds, t.confidence, t.interval.low) for p, t in tests.items()} == {
+        "A": (False, 0.975, 0.49), "B": (False, 0.975, 0.48)}
+    # m = 3: A holds at 1 - 0.05/3, step 2 (97.5%) finds only A: B and C fail there
+    tests = holm_step_down(["A", "B", "C"], test_of({"A": (0.6, 0.6, 0.6), "B": (0.4, 0.45, 0.55), "C": (0.4, 0.4, 0.4)}))
+    assert {p: (t.holds, t.confidence, t.num_pairs) for p, t in tests.items()} == {
+        "A": (True, pytest.approx(1 - 0.05 / 3), 3), "B": (False, 0.975, 3), "C": (False, 0.975, 3)}
+
+
 def test_a_run_that_has_not_reached_a_mark_is_left_out_of_its_cell():
     from rllib_moore.analysis.report import TaskSetResults, aggregate_table, task_set_statistics
     from rllib_moore.analysis.results import RETURN_KEY, X_KEY, Trial

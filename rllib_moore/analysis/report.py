@@ -1,6 +1,7 @@
 """A sweep's report: learning curves (the mean over seeds with its stratified bootstrap 95% CI),
 per-task curves, tables at env-step marks of rliable's IQM and mean and of the probability of
-improvement of MOORE over every other method, performance profiles and, from a checkpoint, the
+improvement of MOORE over every other method, each such claim's status in several windows of the
+last evaluations and with Holm's correction, performance profiles and, from a checkpoint, the
 task-weight PCA and the experts' mean |cosine| (statistics.py holds the statistics)."""
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from rliable import plot_utils
 
 from rllib_moore.analysis.results import (
     EVAL_X_KEY,
+    FINAL_EVALUATION_FILE,
     X_KEY,
     Trial,
     choose_metrics,
@@ -37,6 +39,9 @@ from rllib_moore.modules.moore import MOORE
 NUM_DEFAULT_MARKS = 5
 OBSERVATION_STEPS_PER_TASK = 32
 LAST_EVALUATIONS = 10  # the tables' last column: the mean of each seed's last 10 evaluations
+ROBUSTNESS_WINDOWS = (1, 5, 10, 20)  # the windows (last n evaluations; 1: the final one) every claim is checked in
+SUPPORTED, CONSISTENT, NOT_SUPPORTED = "supported", "consistent", "not supported"
+STATUSES = (NOT_SUPPORTED, CONSISTENT, SUPPORTED)  # weakest first
 REFERENCE_METHOD = MOORE.name  # the probability of improvement of this method's labels over every other
 
 
@@ -53,19 +58,19 @@ class Curve:
 
 @dataclass(frozen=True)
 class Column:
-    """A table column: each seed's last evaluation at or before env step `mark`, or (`last`) the
-    mean of its last LAST_EVALUATIONS evaluations, of a run that reached `mark`."""
+    """A table column: each seed's last evaluation at or before env step `mark`, or (a window,
+    `last` > 0) the mean of its last `last` evaluations, of a run that reached `mark`."""
 
     mark: int
-    last: bool = False
+    last: int = 0
 
     @property
     def title(self) -> str:
-        return f"last {LAST_EVALUATIONS}" if self.last else steps_label(self.mark)
+        return window_title(self.last) if self.last else steps_label(self.mark)
 
     def value(self, trial: Trial, key: str) -> float:
         """The trial's value of `key` in this column (NaN if the run has not reached the mark)."""
-        return last_evaluations_mean(trial, key, self.mark) if self.last else value_at(trial, key, self.mark)
+        return last_evaluations_mean(trial, key, self.mark, self.last) if self.last else value_at(trial, key, self.mark)
 
 
 @dataclass
@@ -89,7 +94,11 @@ class TaskSetResults:
     @property
     def columns(self) -> list[Column]:
         """The tables' columns: every mark, then the last evaluations' mean."""
-        return [*(Column(mark) for mark in self.marks), Column(self.marks[-1], last=True)]
+        return [*(Column(mark) for mark in self.marks), self.window(LAST_EVALUATIONS)]
+
+    def window(self, last: int) -> Column:
+        """The column of each seed's last `last` evaluations (runs that reached the last mark)."""
+        return Column(self.marks[-1], last=last)
 
 
 @dataclass
@@ -154,10 +163,21 @@ def seed_curve(trials: list[Trial], keys: list[str], bootstrap: Bootstrap) -> Cu
     return Curve(x, mean, low, high, len(series))
 
 
+def seed_scores(trials: list[Trial], keys: list[str], column: Column) -> tuple[list[Trial], np.ndarray]:
+    """(the trials that have every key in the column, their [seeds, tasks] values of the keys)."""
+    scores = np.array([[column.value(trial, key) for key in keys] for trial in trials]).reshape(len(trials), len(keys))
+    kept = ~np.isnan(scores).any(axis=1)
+    return [trial for trial, keep in zip(trials, kept) if keep], scores[kept]
+
+
 def score_matrix(trials: list[Trial], keys: list[str], column: Column) -> np.ndarray:
     """[seeds, tasks]: every trial's value of every key in the column, of the trials that have them all."""
-    scores = np.array([[column.value(trial, key) for key in keys] for trial in trials]).reshape(len(trials), len(keys))
-    return scores[~np.isnan(scores).any(axis=1)]
+    return seed_scores(trials, keys, column)[1]
+
+
+def window_title(last: int) -> str:
+    """The name of the window of each seed's last `last` evaluations: 'final' for 1, else 'last 10'."""
+    return "final" if last == 1 else f"last {last}"
 
 
 def value_at(trial: Trial, key: str, mark: float) -> float:
@@ -202,15 +222,80 @@ def steps_label(steps: int) -> str:
 # The statistics of a task set and its tables.
 
 
+@dataclass(frozen=True)
+class HolmTest:
+    """One pair (X, Y) in Holm's step-down over the m pairs of its X, at the last 10 evaluations."""
+
+    interval: Interval  # P(X > Y) with its CI at `confidence`: the level of the step that decided it
+    confidence: float
+    holds: bool  # its CI lies above 0.5 at a step that held
+    num_pairs: int  # m: the baselines X is compared with
+
+
 @dataclass
 class TaskSetStatistics:
-    """rliable's numbers of one task set: per column, each method's aggregates, each pair's
-    probability of improvement, and each task's mean at the last mark."""
+    """rliable's numbers of one task set: per column and per robustness window, each method's
+    aggregates and each pair's probability of improvement; Holm's step-down at the last 10
+    evaluations; each task's mean at the last mark; the last column's score matrices."""
 
-    aggregates: dict[str, dict[str, dict[str, Interval]]]  # column title -> method -> IQM / mean
-    improvement: dict[str, dict[tuple[str, str], Interval]]  # column title -> (X, Y) -> P(X > Y)
+    aggregates: dict[str, dict[str, dict[str, Interval]]]  # column or window title -> method -> IQM / mean
+    improvement: dict[str, dict[tuple[str, str], Interval]]  # column or window title -> (X, Y) -> P(X > Y)
+    holm: dict[tuple[str, str], HolmTest]  # (X, Y) -> its test
     per_task: dict[str, dict[str, Interval]]  # method -> task -> mean at the last mark
-    profile_scores: dict[str, np.ndarray]  # method -> [seeds, tasks] of the last column
+    seed_scores: dict[str, tuple[list[Trial], np.ndarray]]  # method -> (its trials in the last column, their [seeds, tasks])
+
+    @property
+    def profile_scores(self) -> dict[str, np.ndarray]:
+        """method -> [seeds, tasks] of the last column."""
+        return {method: scores for method, (_, scores) in self.seed_scores.items()}
+
+    def status(self, title: str, pair: tuple[str, str]) -> str:
+        """claim_status of the pair in a column or window."""
+        x, y = pair
+        return claim_status(self.improvement[title][pair], self.aggregates[title][x], self.aggregates[title][y])
+
+    def holm_status(self, pair: tuple[str, str]) -> str:
+        """claim_status of the pair with its Holm-level CI (supported only where Holm's step-down holds)."""
+        x, y = pair
+        title = window_title(LAST_EVALUATIONS)
+        return claim_status(self.holm[pair].interval, self.aggregates[title][x], self.aggregates[title][y])
+
+    def robust_status(self, pair: tuple[str, str]) -> str | None:
+        """The weakest of the pair's statuses in every robustness window and with Holm; None where a
+        window lacks the pair (runs short of the last mark)."""
+        titles = [window_title(n) for n in ROBUSTNESS_WINDOWS]
+        if pair not in self.holm or any(pair not in self.improvement[t] for t in titles):
+            return None
+        statuses = [self.status(t, pair) for t in titles] + [self.holm_status(pair)]
+        return min(statuses, key=STATUSES.index)
+
+
+def claim_status(improvement: Interval, x: dict[str, Interval], y: dict[str, Interval]) -> str:
+    """docs/results/README.md's rule for 'X above Y': supported where the CI of P(X > Y) lies above
+    0.5; consistent where it contains 0.5 and X's IQM and mean are both above Y's; not supported otherwise."""
+    if improvement.low > 0.5:
+        return SUPPORTED
+    higher = all(x[a].point > y[a].point for a in ("IQM", "mean"))
+    return CONSISTENT if higher and improvement.high >= 0.5 else NOT_SUPPORTED
+
+
+def holm_step_down(pairs: list[tuple[str, str]], test) -> dict[tuple[str, str], HolmTest]:
+    """Holm's step-down over the m pairs of one X on their bootstrap CIs (`test(pair, confidence)`:
+    P(X > Y) with its CI): step i = 1..m takes the CIs at 1 - 0.05 / (m - i + 1) and holds while at
+    least i pairs lie above 0.5 there (the percentile test of P = 0.5 at that level); the pairs
+    above 0.5 at the last step that held are supported. Each pair keeps its CI at the level that
+    decided it: the first step it lies above 0.5 at, or the step that stopped."""
+    alpha, m = 1 - CONFIDENCE, len(pairs)
+    levels = [1 - alpha / (m - i) for i in range(m - 1)] + [CONFIDENCE]
+    intervals = {pair: [test(pair, level) for level in levels] for pair in pairs}
+    above = [{pair for pair in pairs if intervals[pair][i].low > 0.5} for i in range(m)]
+    held = next((i for i in range(m) if len(above[i]) < i + 1), m)  # the number of steps that held
+    tests = {}
+    for pair in pairs:
+        holds = held > 0 and pair in above[held - 1]
+        step = next(i for i in range(held) if pair in above[i]) if holds else held
+        tests[pair] = HolmTest(intervals[pair][step], levels[step], holds, m)
+    return tests
 
 
 def compared_pairs(methods: list[str]) -> list[tuple[str, str]]:
@@ -230,20 +315,32 @@ def compared_pairs(methods: list[str]) -> list[tuple[str, str]]:
 
 def task_set_statistics(part: TaskSetResults, bootstrap: Bootstrap) -> TaskSetStatistics:
     """Every number of the task set's tables, from its [seeds, tasks] score matrices."""
-    aggregates, improvement, profile_scores = {}, {}, {}
-    for column in part.columns:
-        scores = {m: score_matrix(trials, part.score_keys, column) for m, trials in part.methods.items()}
-        scores = {m: s for m, s in scores.items() if len(s)}
+    aggregates, improvement, matrices = {}, {}, {}
+    windows = [part.window(n) for n in ROBUSTNESS_WINDOWS]
+    for column in dict.fromkeys([*part.columns, *windows]):
+        seeds = {m: seed_scores(trials, part.score_keys, column) for m, trials in part.methods.items()}
+        matrices[column.title] = {m: s for m, s in seeds.items() if len(s[1])}
+        scores = {m: s for m, (_, s) in matrices[column.title].items()}
         aggregates[column.title] = {m: bootstrap.aggregates(s) for m, s in scores.items()}
         improvement[column.title] = {(x, y): bootstrap.probability_of_improvement(scores[x], scores[y])
                                      for x, y in compared_pairs(list(scores))}
-        profile_scores = scores  # the last column's
+    headline = window_title(LAST_EVALUATIONS)
+    scores = {m: s for m, (_, s) in matrices[headline].items()}
+
+    def test(pair: tuple[str, str], confidence: float) -> Interval:
+        if confidence == CONFIDENCE:
+            return improvement[headline][pair]
+        return bootstrap.probability_of_improvement(scores[pair[0]], scores[pair[1]], confidence)
+
+    holm = {}
+    for x in dict.fromkeys(x for x, _ in improvement[headline]):
+        holm.update(holm_step_down([pair for pair in improvement[headline] if pair[0] == x], test))
     last_mark = Column(part.marks[-1])
     per_task = {}
     for method, trials in part.methods.items():
         cells = {task: score_matrix(trials, [key], last_mark) for task, key in part.per_task.items()}
         per_task[method] = {task: bootstrap.aggregates(s)["mean"] for task, s in cells.items() if len(s)}
-    return TaskSetStatistics(aggregates, improvement, per_task, profile_scores)
+    return TaskSetStatistics(aggregates, improvement, holm, per_task, matrices[part.columns[-1].title])
 
 
 def interval_cell(interval: Interval | None, num_seeds: int | None = None) -> str:
@@ -282,6 +379,24 @@ def improvement_table(part: TaskSetResults, stats: TaskSetStatistics) -> list[st
     return lines
 
 
+def robustness_table(stats: TaskSetStatistics) -> list[str]:
+    """A row per compared pair: P(X > Y) [95% CI] and its status in every robustness window, with
+    Holm's correction, and the weakest of them."""
+    titles = [window_title(n) for n in ROBUSTNESS_WINDOWS]
+    pairs = list(stats.holm)
+    if not pairs:
+        return []
+    lines = ["| P(X > Y) | " + " | ".join(titles) + f" | {window_title(LAST_EVALUATIONS)}, Holm | status |",
+             "|---|" + "---|" * (len(titles) + 2)]
+    for pair in pairs:
+        cells = [f"{interval_cell(stats.improvement[t][pair])}: {stats.status(t, pair)}" if pair in stats.improvement[t]
+                 else "—" for t in titles]
+        holm = stats.holm[pair]
+        cells.append(f"{interval_cell(holm.interval)} at {holm.confidence:.1%} (m = {holm.num_pairs}): {stats.holm_status(pair)}")
+        lines.append(f"| {pair[0]} > {pair[1]} | " + " | ".join(cells) + f" | {stats.robust_status(pair) or '—'} |")
+    return lines
+
+
 def per_task_table(part: TaskSetResults, stats: TaskSetStatistics) -> list[str]:
     """Per task at the last mark: a row per method, a column per task (empty without per-task keys)."""
     if not part.per_task:
@@ -298,13 +413,24 @@ def task_set_lines(part: TaskSetResults, stats: TaskSetStatistics) -> list[str]:
     """The summary's section of one task set: its metric, its tables."""
     tasks = (f"the {len(part.score_keys)} tasks' `{part.score_keys[0].rpartition('/')[2]}`" if len(part.score_keys) > 1
              else "the metric itself (one column: no per-task results)")
+    trials = [trial for seeds in part.methods.values() for trial in seeds]
+    finals = sum(trial.final_evaluation for trial in trials)
     lines = [f"## {part.env}", "", f"Metric: `{part.metric}`; score matrix [seeds, tasks]: {tasks}.", "",
+             f"Final evaluations: {finals} of the {len(trials)} trials have `{FINAL_EVALUATION_FILE}`.", "",
              "Interquartile mean (IQM) over seeds x tasks [95% CI]:", "", *aggregate_table(part, stats, "IQM"), "",
              "Mean over tasks of the mean over seeds [95% CI]:", "", *aggregate_table(part, stats, "mean"), ""]
     improvement = improvement_table(part, stats)
     if improvement:
         lines += ["Probability of improvement P(X > Y) [95% CI] (0.5: no difference; a CI above 0.5: X better):", "",
                   *improvement, ""]
+    robustness = robustness_table(stats)
+    if robustness:
+        lines += [("Robustness of each comparison: P(X > Y) [95% CI] and its status (supported: the CI lies above "
+                   "0.5; consistent: it contains 0.5 and X's IQM and mean are both above Y's; not supported "
+                   "otherwise) in each window of each seed's last evaluations, and at the last "
+                   f"{LAST_EVALUATIONS} with Holm's step-down over the m pairs of X (the CI at the level that "
+                   "decided the pair); status: the weakest of them, so supported only where every one is:"), "",
+                  *robustness, ""]
     return lines + per_task_table(part, stats)
 
 
@@ -363,6 +489,13 @@ def statistics_json(parts: list[TaskSetResults], stats: list[TaskSetStatistics],
                                            for title, pairs in stat.improvement.items()},
             "per_task_mean_at_last_mark": {m: {task: interval(i) for task, i in tasks.items()}
                                            for m, tasks in stat.per_task.items()},
+            "robustness": {f"{x} > {y}": {
+                "windows": {window_title(n): stat.status(window_title(n), (x, y)) for n in ROBUSTNESS_WINDOWS
+                            if (x, y) in stat.improvement[window_title(n)]},
+                "holm": {**interval(test.interval), "confidence": test.confidence, "num_pairs": test.num_pairs,
+                         "holds": test.holds, "status": stat.holm_status((x, y))},
+                "status": stat.robust_status((x, y)),
+            } for (x, y), test in stat.holm.items()},
         } for part, stat in zip(parts, stats)},
         "code_and_packages": code_versions(parts),
     }
@@ -577,7 +710,7 @@ def summary_text(title: str, parts: list[TaskSetResults], stats: list[TaskSetSta
              "",
              (f"Statistics: rliable {RLIABLE_VERSION} (Agarwal et al. 2021) on [seeds, tasks] score matrices: in a "
               "column, each seed's last evaluation at or before the env-step mark of every task (the last column: "
-              f"the mean of each seed's last {LAST_EVALUATIONS} evaluations); runs that have not reached a mark are "
+              f"the window `{window_title(LAST_EVALUATIONS)}`); runs that have not reached a mark are "
               "left out of its cells, which then say n=. IQM: `metrics.aggregate_iqm` (the mean of the middle 50% "
               "of all seed-task scores); mean: `metrics.aggregate_mean`. Brackets: 95% percentile CIs of "
               "`library.get_interval_estimates`' stratified bootstrap (seeds resampled within each task, "
@@ -586,6 +719,15 @@ def summary_text(title: str, parts: list[TaskSetResults], stats: list[TaskSetSta
               "of Y, averaged over tasks), its CI from the same bootstrap of both methods' seeds. Curves: the mean "
               "with its bootstrap CI at every evaluation. With a handful of seeds the CIs are wide and their ends "
               "rest on few distinct values: read them as such."), "",
+             ("Windows, of each seed's evaluations in the env-step order of the weights they evaluated: `final`: "
+              f"its final weights' evaluation (`{FINAL_EVALUATION_FILE}`, which a run writes where its last "
+              "in-training evaluation ran on earlier weights; a run without one: its last in-training evaluation); "
+              "`last n`: the mean of its last n evaluations, the final one and the n - 1 in-training ones before it "
+              f"(all of them where it has fewer). Robustness: each compared pair in the windows "
+              f"{', '.join(f'`{window_title(n)}`' for n in ROBUSTNESS_WINDOWS)} and with Holm's step-down "
+              f"over the m pairs of its X at `{window_title(LAST_EVALUATIONS)}`: step i = 1..m takes the CIs of "
+              "P(X > Y) at 1 - 0.05/(m - i + 1) and holds while at least i of them lie above 0.5; the pairs above "
+              "0.5 at the last step that held count as supported."), "",
              "![learning curves](learning_curves.png)", ""]
     if any(part.per_task for part in parts):
         lines += ["![per-task curves](per_task_curves.png)", ""]

@@ -34,13 +34,15 @@ IGNORED = "ignored"
 
 @dataclass
 class Trial:
-    """One trial: its directory, its config (params.json), its results (one flat dict a row) and
-    its provenance.json (one record per start; empty where the trial has none)."""
+    """One trial: its directory, its config (params.json), its results (one flat dict a row), its
+    provenance.json (one record per start; empty where the trial has none) and whether its last row
+    is its final_evaluation.json."""
 
     path: Path
     config: dict
     rows: list[dict]
     provenance: list[dict] = field(default_factory=list)
+    final_evaluation: bool = False
 
     @property
     def env(self) -> str:
@@ -214,7 +216,8 @@ def load_trials(results_dir: str | Path) -> list[Trial]:
         if rows and final.is_file():
             rows.append(flatten(json.loads(final.read_text())))
         if rows:
-            trials.append(Trial(result_file.parent, json.loads(params.read_text()), rows, read_provenance(result_file.parent)))
+            trials.append(Trial(result_file.parent, json.loads(params.read_text()), rows, read_provenance(result_file.parent),
+                                final.is_file()))
     if not trials:
         raise UsageError(f"'{results_dir}' holds no result.json with results; pass an experiment directory written by `rllib train file` (e.g. ray_results/<experiment>)")
     return trials

@@ -49,10 +49,11 @@ class Bootstrap:
         finally:
             np.random.set_state(state)
 
-    def estimates(self, scores: dict, func) -> tuple[dict, dict]:
-        """rly.get_interval_estimates: {key: func(its scores)} and {key: [2, ...] 95% percentile CIs}."""
+    def estimates(self, scores: dict, func, confidence: float = CONFIDENCE) -> tuple[dict, dict]:
+        """rly.get_interval_estimates: {key: func(its scores)} and {key: [2, ...] percentile CIs at
+        `confidence` (95%); one seed, so the same replications: a higher level's CI holds a lower one's."""
         with self.seeded():
-            return rly.get_interval_estimates(scores, func, reps=self.reps, confidence_interval_size=CONFIDENCE)
+            return rly.get_interval_estimates(scores, func, reps=self.reps, confidence_interval_size=confidence)
 
     def aggregates(self, scores: np.ndarray) -> dict[str, Interval]:
         """{'IQM', 'mean'} of a [seeds, tasks] score matrix: metrics.aggregate_iqm over all its
@@ -67,10 +68,11 @@ class Bootstrap:
         points, cis = self.estimates({"scores": scores}, mean_per_point)
         return points["scores"], cis["scores"][0], cis["scores"][1]
 
-    def probability_of_improvement(self, x: np.ndarray, y: np.ndarray) -> Interval:
+    def probability_of_improvement(self, x: np.ndarray, y: np.ndarray, confidence: float = CONFIDENCE) -> Interval:
         """metrics.probability_of_improvement P(X > Y) of score matrices x [n_x, tasks], y [n_y, tasks]:
-        the Mann-Whitney probability per task, averaged over tasks; each method's seeds resampled."""
-        points, cis = self.estimates({"x>y": (x, y)}, metrics.probability_of_improvement)
+        the Mann-Whitney probability per task, averaged over tasks; each method's seeds resampled;
+        its CI at `confidence`."""
+        points, cis = self.estimates({"x>y": (x, y)}, metrics.probability_of_improvement, confidence)
         low, high = np.ravel(cis["x>y"])
         return Interval(float(points["x>y"]), float(low), float(high), (len(x), len(y)))
 
