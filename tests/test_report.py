@@ -369,6 +369,15 @@ def test_robustness_rows_are_the_windows_and_holms_test_of_each_pair(moore_repor
     assert list(robustness["moore/multi > moe/multi"]["windows"]) == ["final", "last 5", "last 10", "last 20"]
 
 
+def test_seed_table_is_the_score_matrix_of_the_last_column(sweep, moore_report):
+    rows = table((moore_report / "summary.md").read_text(), "| method | seed | LavaGapS7 |")
+    assert [(r[0], r[1]) for r in rows] == [(f"{m}/multi", s) for m in ("moe", "moore") for s in ("0", "1")]
+    for method in ("moe", "moore"):
+        expected = expected_scores(sweep, method, None)  # seeds 0, 1: the mean of their evaluations
+        cells = np.array([[float(c) for c in r[2:]] for r in rows if r[0] == f"{method}/multi"])
+        assert cells[:, :3] == pytest.approx(expected, abs=6e-4) and cells[:, 3] == pytest.approx(expected.mean(1), abs=6e-4)
+
+
 def test_windows_end_with_the_final_evaluation_and_claims_need_every_one():
     from rllib_moore.analysis.report import TaskSetResults, task_set_statistics
     from rllib_moore.analysis.results import RETURN_KEY, X_KEY, Trial

@@ -1,8 +1,8 @@
 """A sweep's report: learning curves (the mean over seeds with its stratified bootstrap 95% CI),
 per-task curves, tables at env-step marks of rliable's IQM and mean and of the probability of
 improvement of MOORE over every other method, each such claim's status in several windows of the
-last evaluations and with Holm's correction, performance profiles and, from a checkpoint, the
-task-weight PCA and the experts' mean |cosine| (statistics.py holds the statistics)."""
+last evaluations and with Holm's correction, each seed's scores, performance profiles and, from a
+checkpoint, the task-weight PCA and the experts' mean |cosine| (statistics.py holds the statistics)."""
 
 from __future__ import annotations
 
@@ -409,6 +409,29 @@ def per_task_table(part: TaskSetResults, stats: TaskSetStatistics) -> list[str]:
     return lines + [""]
 
 
+def seed_table(part: TaskSetResults, stats: TaskSetStatistics) -> list[str]:
+    """Each seed's row of the last column's score matrices (the ones its statistics and profiles
+    use): a row per method and seed, a column per task, and their mean."""
+    if not stats.seed_scores:
+        return []
+    names = {key: task for task, key in part.per_task.items()}
+    tasks = [names.get(key, key.rpartition("/")[2]) for key in part.score_keys]
+    lines = [(f"Each seed, window `{part.columns[-1].title}`: the rows of the score matrices its statistics use "
+              "(runs short of the last mark left out):"), "",
+             "| method | seed | " + " | ".join(tasks) + " | mean over tasks |", "|---|---|" + "---|" * (len(tasks) + 1)]
+    for method, (trials, scores) in stats.seed_scores.items():
+        for trial, row in sorted(zip(trials, scores), key=lambda pair: seed_order(pair[0])):
+            cells = " | ".join(f"{value:.3f}" for value in row)
+            lines.append(f"| {method} | {trial.config.get('seed')} | {cells} | {row.mean():.3f} |")
+    return lines + [""]
+
+
+def seed_order(trial: Trial) -> tuple[bool, int]:
+    """Sort key of trials by seed, trials without one last."""
+    seed = trial.config.get("seed")
+    return seed is None, seed or 0
+
+
 def task_set_lines(part: TaskSetResults, stats: TaskSetStatistics) -> list[str]:
     """The summary's section of one task set: its metric, its tables."""
     tasks = (f"the {len(part.score_keys)} tasks' `{part.score_keys[0].rpartition('/')[2]}`" if len(part.score_keys) > 1
@@ -431,7 +454,7 @@ def task_set_lines(part: TaskSetResults, stats: TaskSetStatistics) -> list[str]:
                    f"{LAST_EVALUATIONS} with Holm's step-down over the m pairs of X (the CI at the level that "
                    "decided the pair); status: the weakest of them, so supported only where every one is:"), "",
                   *robustness, ""]
-    return lines + per_task_table(part, stats)
+    return lines + per_task_table(part, stats) + seed_table(part, stats)
 
 
 def code_version(record: dict) -> str:
