@@ -425,6 +425,28 @@ def test_holm_step_down_tests_the_ith_pair_at_1_minus_alpha_over_m_minus_i_plus_
         "A": (True, pytest.approx(1 - 0.05 / 3), 3), "B": (False, 0.975, 3), "C": (False, 0.975, 3)}
 
 
+def test_starts_are_listed_per_trial(moore_report):
+    from rllib_moore.analysis.report import TaskSetResults, start_lines
+    from rllib_moore.analysis.results import Trial
+
+    rows = table((moore_report / "summary.md").read_text(), "| task set | method | seed | starts |")
+    assert len(rows) == 4 and all(r[3] == "1" and r[5] == "1" for r in rows), rows  # each trial started once
+    assert all(re.fullmatch(rf"\S+ \({git_commit()['commit'][:7]}\)", r[4]) for r in rows), rows
+    # a trial resumed after iteration 10's checkpoint (two records), one begun again from iteration 1
+    def rows_from(*starts: int) -> list[dict]:
+        return [{"training_iteration": i, "iterations_since_restore": i - max(s for s in starts if s <= i) + 1}
+                for i in range(1, 21)]
+
+    record = {"recorded_at": "2026-12-20T10:00:00+00:00", "git": {"commit": "a" * 40}}
+    resumed = Trial(Path("r"), {"seed": 0}, rows_from(1, 11), [record, {**record, "git": {"commit": "b" * 40}}])
+    again = Trial(Path("a"), {"seed": 1}, rows_from(1), [record, record])
+    part = TaskSetResults(env="minigrid/MT3", metric="m", methods={"moore/multi": [again, resumed]}, marks=[], per_task={})
+    lines = start_lines([part])
+    assert lines[-2:] == [
+        "| minigrid/MT3 | moore/multi | 0 | 2 | 2026-12-20T10:00:00+00:00 (aaaaaaa), 2026-12-20T10:00:00+00:00 (bbbbbbb) | 1, 11 |",
+        "| minigrid/MT3 | moore/multi | 1 | 2 | 2026-12-20T10:00:00+00:00 (aaaaaaa), 2026-12-20T10:00:00+00:00 (aaaaaaa) | 1 |"]
+
+
 def test_a_run_that_has_not_reached_a_mark_is_left_out_of_its_cell():
     from rllib_moore.analysis.report import TaskSetResults, aggregate_table, task_set_statistics
     from rllib_moore.analysis.results import RETURN_KEY, X_KEY, Trial

@@ -1,8 +1,9 @@
 """A sweep's report: learning curves (the mean over seeds with its stratified bootstrap 95% CI),
 per-task curves, tables at env-step marks of rliable's IQM and mean and of the probability of
 improvement of MOORE over every other method, each such claim's status in several windows of the
-last evaluations and with Holm's correction, each seed's scores, performance profiles and, from a
-checkpoint, the task-weight PCA and the experts' mean |cosine| (statistics.py holds the statistics)."""
+last evaluations and with Holm's correction, each seed's scores, performance profiles, each trial's
+starts and, from a checkpoint, the task-weight PCA and the experts' mean |cosine| (statistics.py
+holds the statistics)."""
 
 from __future__ import annotations
 
@@ -35,6 +36,7 @@ from rllib_moore.analysis.results import (
 from rllib_moore.analysis.statistics import CONFIDENCE, RLIABLE_VERSION, Bootstrap, Interval
 from rllib_moore.errors import UsageError
 from rllib_moore.modules.moore import MOORE
+from rllib_moore.provenance import PROVENANCE_FILE
 
 NUM_DEFAULT_MARKS = 5
 OBSERVATION_STEPS_PER_TASK = 32
@@ -432,6 +434,27 @@ def seed_order(trial: Trial) -> tuple[bool, int]:
     return seed is None, seed or 0
 
 
+def start_lines(parts: list[TaskSetResults]) -> list[str]:
+    """## Starts: a row per trial, its starts as provenance.json records them and where result.json
+    shows them."""
+    lines = ["## Starts", "",
+             (f"Each trial's starts: the records of its `{PROVENANCE_FILE}` (one per start: the time and the "
+              "commit) and the iterations of its `result.json` rows with `iterations_since_restore` = 1 (a start "
+              "that continued from a checkpoint after iteration k begins at k + 1; a start whose rows a later "
+              "start replaced, one that began again from iteration 1, leaves no row of its own):"), "",
+             "| task set | method | seed | starts | recorded at (commit) | result.json: first iterations |",
+             "|---|---|---|---|---|---|"]
+    for part in parts:
+        for method, trials in part.methods.items():
+            for trial in sorted(trials, key=seed_order):
+                records = ", ".join(f"{r.get('recorded_at', '?')} ({(r.get('git') or {}).get('commit', 'no git')[:7]})"
+                                    for r in trial.provenance) or f"no {PROVENANCE_FILE}"
+                first = ", ".join(map(str, trial.start_iterations)) or "—"
+                lines.append(f"| {part.env} | {method} | {trial.config.get('seed')} | "
+                             f"{len(trial.provenance) or '?'} | {records} | {first} |")
+    return lines
+
+
 def task_set_lines(part: TaskSetResults, stats: TaskSetStatistics) -> list[str]:
     """The summary's section of one task set: its metric, its tables."""
     tasks = (f"the {len(part.score_keys)} tasks' `{part.score_keys[0].rpartition('/')[2]}`" if len(part.score_keys) > 1
@@ -724,7 +747,7 @@ def task_set_results(trials: list[Trial], metric: str | None, marks: str | None)
 def summary_text(title: str, parts: list[TaskSetResults], stats: list[TaskSetStatistics],
                  bootstrap: Bootstrap, left_out: list[Trial], analysis: CheckpointAnalysis | None) -> str:
     """summary.md under the heading `title`: how the numbers are made, per task set the metric and
-    the tables, the seeds per method, the checkpoint, the code and packages."""
+    the tables, the seeds per method, each trial's starts, the checkpoint, the code and packages."""
     lines = [f"# {title}", "",
              (f"x axis: `{X_KEY}`; an evaluation sits at `{EVAL_X_KEY}`, the env steps of the weights it evaluated, "
               "where its run logs them. A method is one label: `model_config.method`/`heads`, `+transfer(<base "
@@ -762,7 +785,7 @@ def summary_text(title: str, parts: list[TaskSetResults], stats: list[TaskSetSta
               for part in parts for method, trials in part.methods.items()]
     if left_out:
         lines.append(f"- left out, no results of their task set's metric: {', '.join(t.path.name for t in left_out)}")
-    lines += ["", *code_version_lines(parts)]
+    lines += ["", *start_lines(parts), "", *code_version_lines(parts)]
     if analysis is not None:
         lines += ["", *checkpoint_lines(analysis)]
     return "\n".join(lines) + "\n"

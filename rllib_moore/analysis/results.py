@@ -51,6 +51,11 @@ class Trial:
         tasks = (self.config.get("env_config") or {}).get("tasks")
         return f"{env} [{', '.join(short_task_name(t) for t in tasks)}]" if tasks else env
 
+    @property
+    def start_iterations(self) -> list[int]:
+        """The training iterations whose kept result.json rows begin a start (iterations_since_restore 1)."""
+        return [int(row["training_iteration"]) for row in self.rows if row.get("iterations_since_restore") == 1]
+
     @cached_property
     def keys(self) -> set[str]:
         """Every result key of any iteration."""
