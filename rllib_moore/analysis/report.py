@@ -178,7 +178,7 @@ def score_matrix(trials: list[Trial], keys: list[str], column: Column) -> np.nda
 
 
 def window_title(last: int) -> str:
-    """The name of the window of each seed's last `last` evaluations: 'final' for 1, else 'last 10'."""
+    """The name of the window of each seed's last `last` evaluations: 'final' for 1, else 'last <last>'."""
     return "final" if last == 1 else f"last {last}"
 
 
