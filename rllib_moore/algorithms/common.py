@@ -11,7 +11,7 @@ from ray.rllib.utils.metrics import TIMERS
 from ray.rllib.utils.metrics.metrics_logger import MetricsLogger
 
 from rllib_moore.algorithms.callbacks import PerTaskMetricsCallback
-from rllib_moore.algorithms.checks import check_config_dict
+from rllib_moore.algorithms.checks import check_config, check_config_dict
 from rllib_moore.algorithms.env_runner import MultiTaskEnvRunner
 from rllib_moore.algorithms.evaluation import evaluate_per_task
 from rllib_moore.envs.multitask import TASK_SET_BUILDERS, register_task_set, task_set_of
@@ -34,7 +34,21 @@ def timed(metrics: MetricsLogger, timer: str) -> Iterator[None]:
 
 
 class MultiTaskConfigMixin:
-    """AlgorithmConfig addition: `model_config` in config dicts, as the YAML files write it."""
+    """What MTPPOConfig and MTSACConfig share: `model_config` in config dicts (as the YAML files
+    write it), their multitask() setter's body and the start of their validate()."""
+
+    def set_given(self, settings: dict):
+        """Sets each setting of a multitask() call's locals() that is not None; returns the config."""
+        for name, value in settings.items():
+            if name != "self" and value is not None:
+                setattr(self, name, value)
+        return self
+
+    def check_and_register(self) -> None:
+        """validate()'s start: every setting's type and range (model_config and env_config too), and
+        the task set registered with Tune (no register_envs() call needed)."""
+        check_config(self)
+        register_env_of(self)
 
     def update_from_dict(self, config_dict: dict):
         """Also accepts `model_config` (the RLModule's); the rest as AlgorithmConfig does, each

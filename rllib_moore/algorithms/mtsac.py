@@ -40,11 +40,9 @@ from ray.rllib.utils.metrics import (
     SYNCH_WORKER_WEIGHTS_TIMER,
 )
 
-from rllib_moore.algorithms.checks import check_config
 from rllib_moore.algorithms.common import (
     MultiTaskConfigMixin,
     balance_envs,
-    register_env_of,
     set_multitask_defaults,
     timed,
 )
@@ -127,15 +125,11 @@ class MTSACConfig(MultiTaskConfigMixin, SACConfig):
         paco_reset_method: str | None = None,
     ) -> "MTSACConfig":
         """Sets the multi-task settings (None keeps the current value)."""
-        for name, value in dict(locals()).items():
-            if name != "self" and value is not None:
-                setattr(self, name, value)
-        return self
+        return self.set_given(dict(locals()))
 
     @override(SACConfig)
     def validate(self) -> None:
-        check_config(self)  # every setting's type and range, model_config and env_config
-        register_env_of(self)  # the task set needs no register_envs() call
+        self.check_and_register()
         env_config = with_trial_seed(self.env, dict(self.env_config or {}), self.seed)  # the creator's seed
         if env_config != (self.env_config or {}):
             self.env_config = env_config

@@ -14,9 +14,8 @@ from ray.rllib.utils.metrics import (
     NUM_ENV_STEPS_SAMPLED_LIFETIME, NUM_MODULE_STEPS_TRAINED_LIFETIME, SYNCH_WORKER_WEIGHTS_TIMER,
 )
 
-from rllib_moore.algorithms.checks import check_config
 from rllib_moore.algorithms.common import (
-    MultiTaskConfigMixin, balance_envs, register_env_of, set_multitask_defaults, timed,
+    MultiTaskConfigMixin, balance_envs, set_multitask_defaults, timed,
 )
 from rllib_moore.algorithms.evaluation import EvaluatedWeightsSteps
 from rllib_moore.algorithms.mtppo.learner import MTPPOTorchLearner
@@ -72,15 +71,11 @@ class MTPPOConfig(MultiTaskConfigMixin, PPOConfig):
         learner_precision: str | None = None,
     ) -> "MTPPOConfig":
         """Sets the multi-task settings (None keeps the current value)."""
-        for name, value in dict(locals()).items():
-            if name != "self" and value is not None:
-                setattr(self, name, value)
-        return self
+        return self.set_given(dict(locals()))
 
     @override(PPOConfig)
     def validate(self) -> None:
-        check_config(self)  # every setting's type and range, model_config and env_config
-        register_env_of(self)  # the task set needs no register_envs() call
+        self.check_and_register()
         # Derive the batch sizes from the task count: equal samples per task.
         if self.env is not None and not self.in_evaluation:
             n = balance_envs(self)
