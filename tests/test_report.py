@@ -15,7 +15,7 @@ import torch
 from scipy import stats
 from console import RLLIB, cli_env, rllib, rllib_main
 
-from rllib_moore.analysis.report import common_grid
+from rllib_moore.analysis.claims import common_grid
 from rllib_moore.analysis.statistics import Bootstrap
 from rllib_moore.provenance import git_commit
 
@@ -189,7 +189,7 @@ def test_checkpoint_section_labels_the_precision_its_trial_recorded(sweep, tmp_p
     """A checkpoint's method says what its trial's learners ran (provenance.json), as the curves do."""
     import shutil
 
-    from rllib_moore.analysis.report import analyse_checkpoint
+    from rllib_moore.analysis.checkpoint_analysis import analyse_checkpoint
 
     trial = checkpoint_of(sweep, "moore").parent
     copy = tmp_path / trial.name
@@ -309,7 +309,7 @@ def test_transfer_sweep_report_keeps_transfer_and_scratch_apart(transfer_sweep):
 
 
 def test_transfer_methods_are_compared_with_moore_and_with_themselves_from_scratch():
-    from rllib_moore.analysis.report import compared_pairs
+    from rllib_moore.analysis.claims import compared_pairs
 
     methods = ["moe/multi", "moe/multi+transfer(mt3-comparison)", "moore/multi", "moore/multi+transfer(mt3-comparison)"]
     assert compared_pairs(methods) == [
@@ -379,7 +379,7 @@ def test_seed_table_is_the_score_matrix_of_the_last_column(sweep, moore_report):
 
 
 def test_windows_end_with_the_final_evaluation_and_claims_need_every_one():
-    from rllib_moore.analysis.report import TaskSetResults, task_set_statistics
+    from rllib_moore.analysis.claims import TaskSetResults, task_set_statistics
     from rllib_moore.analysis.results import RETURN_KEY, X_KEY, Trial
 
     def trial(seed: int, values: list[float]) -> Trial:  # the last value: its final_evaluation.json's
@@ -402,7 +402,7 @@ def test_windows_end_with_the_final_evaluation_and_claims_need_every_one():
 
 
 def test_holm_step_down_tests_the_ith_pair_at_1_minus_alpha_over_m_minus_i_plus_1():
-    from rllib_moore.analysis.report import holm_step_down
+    from rllib_moore.analysis.claims import holm_step_down
     from rllib_moore.analysis.statistics import Interval
 
     def test_of(lows: dict[str, tuple[float, ...]]):
@@ -426,7 +426,8 @@ def test_holm_step_down_tests_the_ith_pair_at_1_minus_alpha_over_m_minus_i_plus_
 
 
 def test_starts_are_listed_per_trial(moore_report):
-    from rllib_moore.analysis.report import TaskSetResults, start_lines
+    from rllib_moore.analysis.claims import TaskSetResults
+    from rllib_moore.analysis.report import start_lines
     from rllib_moore.analysis.results import Trial
 
     rows = table((moore_report / "summary.md").read_text(), "| task set | method | seed | starts |")
@@ -448,7 +449,8 @@ def test_starts_are_listed_per_trial(moore_report):
 
 
 def test_a_run_that_has_not_reached_a_mark_is_left_out_of_its_cell():
-    from rllib_moore.analysis.report import TaskSetResults, aggregate_table, task_set_statistics
+    from rllib_moore.analysis.claims import TaskSetResults, task_set_statistics
+    from rllib_moore.analysis.report import aggregate_table
     from rllib_moore.analysis.results import RETURN_KEY, X_KEY, Trial
 
     def trial(seed: int, values: list[float]) -> Trial:
@@ -465,7 +467,8 @@ def test_a_run_that_has_not_reached_a_mark_is_left_out_of_its_cell():
 
 
 def test_code_versions_list_every_start_of_every_trial():
-    from rllib_moore.analysis.report import TaskSetResults, code_versions
+    from rllib_moore.analysis.claims import TaskSetResults
+    from rllib_moore.analysis.report import code_versions
     from rllib_moore.analysis.results import Trial
 
     def start(commit: str, dirty: bool = False, torch_version: str = "2.13.0+cpu") -> dict:
