@@ -68,7 +68,7 @@ def check_experiment_dir(exp_dir: Path, name: str, spec: dict, args: argparse.Na
     where the --resume changes what the experiment started with."""
     if args.resume and exp_dir.is_dir():
         check_resumed_as_started(exp_dir, name, started_as(spec, args))
-    if not args.resume and exp_dir.exists() and any(p.name not in (STARTED_AS_FILE, LOCK_FILE) for p in exp_dir.iterdir()):
+    if not args.resume and exp_dir.exists() and any(p.name != STARTED_AS_FILE for p in exp_dir.iterdir()):
         raise UsageError(
             f"results directory {exp_dir} already exists; pass --resume to continue it, "
             f"or --storage-path DIR for a new one (nothing was overwritten)"
@@ -135,6 +135,7 @@ def tuner_of(name: str, spec: dict, storage: Path, args: argparse.Namespace):
         # Tune does not save the param_space: without it again, the trials it creates after the
         # restore keep the placeholders of their transfer references (sample_from) unresolved.
         return tune.Tuner.restore(exp_path, trainable=algo_cls, param_space=param_space, resume_errored=True)
+    Path(exp_path).mkdir(parents=True, exist_ok=True)
     (Path(exp_path) / STARTED_AS_FILE).write_text(json.dumps(started_as(spec, args), indent=1, sort_keys=True))
     run_config = tune.RunConfig(
         name=name,
@@ -226,8 +227,14 @@ def checkpoint_kwargs(spec: dict, args: argparse.Namespace) -> dict:
 
 # <experiment dir>/started_as.json: what the experiment's first start gave Tune (started_as).
 STARTED_AS_FILE = "started_as.json"
-# <experiment dir>/rllib.lock: locked (flock) by the `rllib train file` that runs the experiment; holds its PID.
-LOCK_FILE = "rllib.lock"
+# <storage>/<experiment>.rllib.lock: locked (flock) by the `rllib train file` that runs the experiment;
+# holds its PID. Beside the experiment's directory, not in it: an experiment not reached yet has none.
+LOCK_SUFFIX = ".rllib.lock"
+
+
+def lock_file(exp_dir: Path) -> Path:
+    """The lock file of the experiment whose directory is exp_dir."""
+    return exp_dir.parent / f"{exp_dir.name}{LOCK_SUFFIX}"
 
 
 @contextlib.contextmanager
@@ -237,10 +244,10 @@ def experiment_lock(exp_dir: Path, name: str):
     import fcntl
 
     try:
-        exp_dir.mkdir(parents=True, exist_ok=True)
-        fd = os.open(exp_dir / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+        exp_dir.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(lock_file(exp_dir), os.O_RDWR | os.O_CREAT, 0o644)
     except OSError as e:
-        raise UsageError(f"cannot write in {exp_dir} ({e.strerror}); pass a --storage-path you can write to") from None
+        raise UsageError(f"cannot write in {exp_dir.parent} ({e.strerror}); pass a --storage-path you can write to") from None
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)

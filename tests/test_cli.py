@@ -7,7 +7,7 @@ import shutil
 
 import pytest
 
-from rllib_moore.cli import LOCK_FILE
+from rllib_moore.cli import LOCK_SUFFIX
 
 from console import MT3, ROOT, rllib, rllib_main
 
@@ -114,7 +114,7 @@ def test_a_read_only_storage_path_is_refused_before_ray_starts(read_only_dir, tm
     out = rllib("train", "file", str(MT3), "--local-mode", "--storage-path", str(read_only_dir / "results"), cwd=tmp_path, timeout=60)
     assert out.returncode == 2, out.stderr[-2000:]
     (line,) = out.stderr.strip().splitlines()
-    assert line == (f"rllib: error: cannot write in {read_only_dir / 'results' / 'minigrid-mt3-moore'} (Read-only file system); "
+    assert line == (f"rllib: error: cannot write in {read_only_dir / 'results'} (Read-only file system); "
                     f"pass a --storage-path you can write to"), line
     assert "Started a local Ray instance" not in out.stdout + out.stderr
 
@@ -143,14 +143,14 @@ def test_resume_refuses_options_that_tune_would_ignore(trained):
     """A resumed experiment keeps its first start's stop, configs and checkpointing: a --resume that
     changes one is an error that names it, not a run that silently goes on without it."""
     results = trained["work"] / "results"
-    before = sorted((p.name, p.stat().st_mtime_ns) for p in results.rglob("*") if p.name != LOCK_FILE)  # each run's PID
+    before = sorted((p.name, p.stat().st_mtime_ns) for p in results.rglob("*") if not p.name.endswith(LOCK_SUFFIX))  # each run's PID
     longer = [a.replace('"training_iteration": 1', '"training_iteration": 3') for a in TRAINED_OPTIONS]
     for options, message in ((longer, "stop.training_iteration = 1, this command gives 3"),
                              ([*TRAINED_OPTIONS, "--config", '{"seed": 5}'], "config.seed = 0, this command gives 5")):
         out = rllib("train", "file", str(MT3), *options, "--resume", "--storage-path", str(results), cwd=trained["work"])
         assert out.returncode == 2, out.stderr[-2000:]
         assert f"--resume: experiment 'minigrid-mt3-moore' started with {message}" in out.stderr, out.stderr[-2000:]
-    assert sorted((p.name, p.stat().st_mtime_ns) for p in results.rglob("*") if p.name != LOCK_FILE) == before
+    assert sorted((p.name, p.stat().st_mtime_ns) for p in results.rglob("*") if not p.name.endswith(LOCK_SUFFIX)) == before
 
 
 # The file-level errors; every setting's error is tests/test_spec.py's (in-process, and seven of

@@ -30,7 +30,7 @@ from rllib_moore.algorithms.mtsac import REPLAY_STATE_FILE, load_replay_file, sa
 from rllib_moore.algorithms.replay import TaskBalancedReplay
 from rllib_moore.algorithms.run_state import BetweenEpisodesPickler, env_state, restore_env
 from rllib_moore.checkpoints import load_policy
-from rllib_moore.cli import LOCK_FILE
+from rllib_moore.cli import lock_file
 from rllib_moore.envs import get_task_set
 
 TESTS = Path(__file__).resolve().parent
@@ -496,7 +496,7 @@ def test_one_run_at_a_time_per_experiment_and_a_killed_runs_lock_does_not_block_
         proc.wait(timeout=30)
     finally:
         signal_session(proc.pid, signal.SIGKILL)
-    assert (exp_dir / LOCK_FILE).read_text() == f"{proc.pid}\n"  # the killed run's lock file is still there
+    assert lock_file(exp_dir).read_text() == f"{proc.pid}\n"  # the killed run's lock file is still there
     out = subprocess.run(_train_args(yaml_file, storage) + ONE_TRIAL + ["--resume"], cwd=tmp_path, env=env,
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]

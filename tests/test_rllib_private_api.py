@@ -105,6 +105,11 @@ def assigned_names(cls: type) -> set[str]:
     return names
 
 
+# The parameter Ray's tracing adds to an actor class's methods once a process has made it an actor
+# (as another test of the same pytest worker may have): not part of the signature we rely on.
+RAY_TRACING_PARAMETER = "_ray_trace_ctx"
+
+
 def missing_or_changed(owner: str, name: str, params: tuple[str, ...] | None) -> str | None:
     """What changed about Ray's `owner`.`name`, or None if it is as the table says."""
     try:
@@ -120,6 +125,7 @@ def missing_or_changed(owner: str, name: str, params: tuple[str, ...] | None) ->
     attr = inspect.getattr_static(target, name)
     bound = not isinstance(attr, staticmethod)  # a method's or classmethod's first parameter: self or cls
     found = tuple(inspect.signature(getattr(attr, "__func__", attr)).parameters)[bound:]
+    found = tuple(p for p in found if p != RAY_TRACING_PARAMETER)
     return None if found == params else f"its parameters are {found}, not {params}"
 
 
@@ -242,9 +248,12 @@ class Records(logging.Handler):
 def ray_log():
     """The messages Ray's loggers log while the test runs (Ray's logger does not propagate to caplog's)."""
     records, logger = Records(), logging.getLogger("ray")
+    level = logger.level  # `rllib` (cli.main, run in-process by other tests) sets ERROR
+    logger.setLevel(logging.INFO)
     logger.addHandler(records)
     yield records.messages
     logger.removeHandler(records)
+    logger.setLevel(level)
 
 
 def test_building_the_modules_logs_no_rl_module_config_deprecation(ray_log):
