@@ -11,6 +11,7 @@ docs/yaml-reference.md` remakes the page, and a test fails when the page is stal
 
 from __future__ import annotations
 
+import ast
 import inspect
 import io
 import json
@@ -36,8 +37,6 @@ def line_comments(fn: Callable | type) -> dict[int, str]:
 def assigned_meanings(fn: Callable | type, above: bool = True) -> dict[str, str]:
     """{name: meaning} of each `x.name = ...` (a function) or `name: T = ...` (a class) in fn: the
     comment on its line, else (with `above`) the block of comment lines just above it."""
-    import ast
-
     source = textwrap.dedent(inspect.getsource(fn))
     comments = line_comments(fn)
     lines = source.splitlines()
